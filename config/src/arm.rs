@@ -1,0 +1,101 @@
+use crate::Validator;
+use serde::{Deserialize, Serialize};
+
+/// The Fairino FR5 and the pick cycle geometry (paper 2.6, Figure 14-15).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ArmConfig {
+    /// Controller address (factory default 192.168.58.2).
+    pub controller_host: String,
+    /// XML-RPC command port.
+    pub rpc_port: u16,
+    /// Real-time state stream port.
+    pub state_port: u16,
+    /// Timeout of one XML-RPC call.
+    pub call_timeout_ms: u64,
+    /// A state stream older than this blocks motion commands.
+    pub stream_stale_ms: u64,
+    /// Safe workspace box in the base frame, mm: no target or waypoint outside it is sent.
+    pub workspace_min_mm: [f64; 3],
+    pub workspace_max_mm: [f64; 3],
+    /// The initial (observation) pose: x, y, z mm, rx, ry, rz deg in the base frame.
+    pub initial_pose: [f64; 6],
+    /// Approach point P relative to the target, in the tool frame at the picking orientation
+    /// (paper: Z -100 mm along the approach axis, Y -20 mm).
+    pub approach_offset_mm: [f64; 3],
+    /// Basket centre in the base frame, mm.
+    pub basket_center_mm: [f64; 3],
+    /// The unload point is this far above the basket centre (paper: 15 cm).
+    pub unload_height_above_basket_mm: f64,
+    /// Speed override in percent for normal motion.
+    pub speed_percent: f64,
+    /// Speed override in percent when returning home after a fault.
+    pub recovery_speed_percent: f64,
+}
+
+impl Default for ArmConfig {
+    fn default() -> Self {
+        Self {
+            controller_host: "192.168.58.2".into(),
+            rpc_port: 20003,
+            state_port: 8083,
+            call_timeout_ms: 2000,
+            stream_stale_ms: 200,
+            workspace_min_mm: [-300.0, 200.0, 50.0],
+            workspace_max_mm: [700.0, 900.0, 900.0],
+            initial_pose: [200.0, 300.0, 450.0, -90.0, 0.0, 0.0],
+            approach_offset_mm: [0.0, -20.0, -100.0],
+            basket_center_mm: [-250.0, 0.0, 250.0],
+            unload_height_above_basket_mm: 150.0,
+            speed_percent: 50.0,
+            recovery_speed_percent: 15.0,
+        }
+    }
+}
+
+impl ArmConfig {
+    pub(crate) fn validate(&self, v: &mut Validator) {
+        if self.controller_host.trim().is_empty() {
+            v.fail("arm.controller_host", "must not be empty");
+        }
+        if self.rpc_port == 0 {
+            v.fail("arm.rpc_port", "must be 1 to 65535");
+        }
+        if self.state_port == 0 {
+            v.fail("arm.state_port", "must be 1 to 65535");
+        }
+        v.range_u64("arm.call_timeout_ms", self.call_timeout_ms, 10, 60_000);
+        v.range_u64("arm.stream_stale_ms", self.stream_stale_ms, 10, 10_000);
+        v.finite("arm.workspace_min_mm", &self.workspace_min_mm);
+        v.finite("arm.workspace_max_mm", &self.workspace_max_mm);
+        for i in 0..3 {
+            if !(self.workspace_min_mm[i] < self.workspace_max_mm[i]) {
+                v.fail(
+                    "arm.workspace_max_mm",
+                    &format!("each axis must exceed arm.workspace_min_mm (axis {i})"),
+                );
+            }
+        }
+        v.finite("arm.initial_pose", &self.initial_pose);
+        let p = &self.initial_pose;
+        let inside = (0..3).all(|i| p[i] >= self.workspace_min_mm[i] && p[i] <= self.workspace_max_mm[i]);
+        if !inside {
+            v.fail("arm.initial_pose", "position must lie inside the workspace box");
+        }
+        v.finite("arm.approach_offset_mm", &self.approach_offset_mm);
+        v.finite("arm.basket_center_mm", &self.basket_center_mm);
+        v.range_f64(
+            "arm.unload_height_above_basket_mm",
+            self.unload_height_above_basket_mm,
+            0.0,
+            1000.0,
+        );
+        v.range_f64_open_low("arm.speed_percent", self.speed_percent, 0.0, 100.0);
+        v.range_f64_open_low(
+            "arm.recovery_speed_percent",
+            self.recovery_speed_percent,
+            0.0,
+            100.0,
+        );
+    }
+}

@@ -1,0 +1,1 @@
+//! Capture stage: camera backends that write RGB-D frames into shared memory.

@@ -1,0 +1,1 @@
+//! Inference stage: YOLOv8 stem detector.

@@ -1,0 +1,1 @@
+//! Planning stage: picking order, ID freeze, harvest log.

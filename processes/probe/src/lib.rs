@@ -1,0 +1,1 @@
+//! Frame probe: validates frames and reports rate and hand-off latency.

@@ -1,0 +1,1 @@
+//! The simulated world: plants, D435i model, emulators.

@@ -1,0 +1,1 @@
+//! Tracking stage: association, Kalman filter, 3D filtering.

@@ -1,0 +1,1 @@
+//! The pepper supervisor and command-line tool.

@@ -1,0 +1,1 @@
+//! Workspace-level integration tests that spawn the real binaries.
