@@ -122,6 +122,14 @@ pub struct FrameHeader {
     pub base_T_camera: Transform4,
 }
 
+impl Default for FrameHeader {
+    fn default() -> Self {
+        let mut h = Self::zeroed();
+        h.format_version = FORMAT_VERSION;
+        h
+    }
+}
+
 impl FrameHeader {
     /// Bytes of the color plane.
     pub fn color_bytes(&self) -> usize {

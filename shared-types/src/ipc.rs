@@ -1,0 +1,350 @@
+//! The pipeline's iceoryx2 services, opened with one set of quality-of-service settings.
+//!
+//! Every stage opens its ports through these functions, so the service settings (which must
+//! agree between creator and opener) live in one place next to the message types.
+
+use crate::{time::monotonic_ns, FrameHeader, StageId};
+use core::fmt::Debug;
+use core::time::Duration;
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use iceoryx2::sample::Sample;
+use iceoryx2::sample_mut_uninit::SampleMutUninit;
+
+/// The iceoryx2 service flavour every stage uses (inter-process, single-threaded ports).
+pub type Svc = ipc::Service;
+
+/// Frames a subscriber may keep queued; older ones are overwritten (camera semantics: the
+/// newest frame matters, a slow consumer drops rather than queues).
+pub const FRAME_SUBSCRIBER_BUFFER: usize = 2;
+/// Frames a subscriber may hold at once (e.g. inference holds one while tracking holds one).
+pub const FRAME_MAX_BORROWED: usize = 2;
+/// Subscribers of the frame service (inference, tracking, probe, operator page, spares).
+pub const FRAME_MAX_SUBSCRIBERS: usize = 6;
+/// Buffer of small state-like topics.
+pub const MESSAGE_SUBSCRIBER_BUFFER: usize = 16;
+
+/// Why a service or port could not be opened or used.
+#[derive(Debug, thiserror::Error)]
+pub enum IpcError {
+    #[error("iceoryx2 {what} for service '{service}': {message}")]
+    Service {
+        what: &'static str,
+        service: String,
+        message: String,
+    },
+    #[error("invalid service name '{0}'")]
+    Name(String),
+}
+
+fn err(what: &'static str, service: &str, e: impl Debug) -> IpcError {
+    IpcError::Service {
+        what,
+        service: service.to_string(),
+        message: format!("{e:?}"),
+    }
+}
+
+fn service_name(name: &str) -> Result<ServiceName, IpcError> {
+    ServiceName::new(name).map_err(|_| IpcError::Name(name.to_string()))
+}
+
+/// Quiet iceoryx2's own logger (it warns when no iceoryx2.toml exists, which is our normal
+/// case: the defaults are what we want). Call once at process start.
+pub fn init_logging() {
+    iceoryx2::prelude::set_log_level(LogLevel::Error);
+}
+
+/// Creates this process's node. Node creation also removes the resources of nodes whose
+/// processes died (after a `kill -9`), so a restarted stage reattaches cleanly.
+pub fn create_node(stage: StageId) -> Result<Node<Svc>, IpcError> {
+    let name = NodeName::new(stage.name()).map_err(|_| IpcError::Name(stage.name().into()))?;
+    NodeBuilder::new()
+        .name(&name)
+        // Stages handle SIGTERM themselves through `Node::wait`, which reports it.
+        .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
+        .create::<Svc>()
+        .map_err(|e| err("node creation", stage.name(), e))
+}
+
+/// Removes the resources of every dead node (processes killed with SIGKILL). Returns how many
+/// were removed.
+pub fn cleanup_dead_nodes() -> Result<u64, IpcError> {
+    let mut removed = 0u64;
+    let mut dead = Vec::new();
+    Node::<Svc>::list(Config::global_config(), |state| {
+        if let NodeState::Dead(view) = state {
+            dead.push(view);
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(|e| err("node list", "*", e))?;
+    for view in dead {
+        if view.try_remove_stale_resources().is_ok() {
+            removed += 1;
+        }
+    }
+    Ok(removed)
+}
+
+type FrameService = iceoryx2::service::port_factory::publish_subscribe::PortFactory<Svc, [u8], FrameHeader>;
+
+fn open_frame_service(node: &Node<Svc>, ns: &str) -> Result<FrameService, IpcError> {
+    let name = crate::frames(ns);
+    node.service_builder(&service_name(&name)?)
+        .publish_subscribe::<[u8]>()
+        .user_header::<FrameHeader>()
+        .max_publishers(1)
+        .max_subscribers(FRAME_MAX_SUBSCRIBERS)
+        .subscriber_max_buffer_size(FRAME_SUBSCRIBER_BUFFER)
+        .subscriber_max_borrowed_samples(FRAME_MAX_BORROWED)
+        .history_size(0)
+        .enable_safe_overflow(true)
+        .open_or_create()
+        .map_err(|e| err("frame service", &name, e))
+}
+
+fn open_event(
+    node: &Node<Svc>,
+    name: &str,
+) -> Result<iceoryx2::service::port_factory::event::PortFactory<Svc>, IpcError> {
+    node.service_builder(&service_name(name)?)
+        .event()
+        .open_or_create()
+        .map_err(|e| err("event service", name, e))
+}
+
+/// Publishes frames: loans a sample in shared memory, lets the caller write pixels straight
+/// into it, sends, and wakes waiting subscribers.
+pub struct FramePublisher {
+    publisher: Publisher<Svc, [u8], FrameHeader>,
+    notifier: Notifier<Svc>,
+    payload_len: usize,
+}
+
+/// A loaned frame sample; dropped without `send` it returns to the pool unsent.
+pub struct FrameLoan<'a> {
+    sample: SampleMutUninit<Svc, [core::mem::MaybeUninit<u8>], FrameHeader>,
+    owner: &'a FramePublisher,
+}
+
+impl FramePublisher {
+    /// `payload_len` is the fixed color + depth size of every frame this publisher sends.
+    pub fn new(node: &Node<Svc>, ns: &str, payload_len: usize) -> Result<Self, IpcError> {
+        let service = open_frame_service(node, ns)?;
+        let publisher = service
+            .publisher_builder()
+            .initial_max_slice_len(payload_len)
+            .allocation_strategy(AllocationStrategy::Static)
+            .max_loaned_samples(2)
+            .create()
+            .map_err(|e| err("frame publisher", &crate::frames(ns), e))?;
+        let notifier = open_event(node, &ready_event(&crate::frames(ns)))?
+            .notifier_builder()
+            .create()
+            .map_err(|e| err("frame notifier", &crate::frames(ns), e))?;
+        Ok(Self {
+            publisher,
+            notifier,
+            payload_len,
+        })
+    }
+
+    /// Loans one frame sample from shared memory.
+    pub fn loan(&self) -> Result<FrameLoan<'_>, IpcError> {
+        let sample = self
+            .publisher
+            .loan_slice_uninit(self.payload_len)
+            .map_err(|e| err("frame loan", "frames", e))?;
+        Ok(FrameLoan { sample, owner: self })
+    }
+}
+
+impl FrameLoan<'_> {
+    /// The header, to be filled in place.
+    pub fn header_mut(&mut self) -> &mut FrameHeader {
+        self.sample.user_header_mut()
+    }
+
+    /// The payload (color then depth) as bytes to write into.
+    pub fn payload_mut(&mut self) -> &mut [u8] {
+        let raw = self.sample.payload_mut();
+        // SAFETY: the sample lives in a shared-memory segment that the kernel zero-filled on
+        // creation and that is only ever written with whole frames, so every byte already holds
+        // an initialised u8; `MaybeUninit<u8>` and `u8` have the same layout.
+        unsafe { core::slice::from_raw_parts_mut(raw.as_mut_ptr().cast::<u8>(), raw.len()) }
+    }
+
+    /// Stamps `publish_time_ns`, sends, and notifies subscribers. Returns the number of
+    /// subscribers reached.
+    pub fn send(mut self) -> Result<usize, IpcError> {
+        self.sample.user_header_mut().publish_time_ns = monotonic_ns();
+        // SAFETY: see `payload_mut`: the payload bytes are initialised memory; the caller has
+        // written the frame it means to send.
+        let sample = unsafe { self.sample.assume_init() };
+        let n = sample.send().map_err(|e| err("frame send", "frames", e))?;
+        // A missing listener is not an error: subscribers may be polling or restarting.
+        let _ = self.owner.notifier.notify();
+        Ok(n)
+    }
+}
+
+/// Receives frames.
+pub struct FrameSubscriber {
+    subscriber: Subscriber<Svc, [u8], FrameHeader>,
+    listener: Listener<Svc>,
+}
+
+/// A received frame, still in shared memory.
+pub type FrameSample = Sample<Svc, [u8], FrameHeader>;
+
+impl FrameSubscriber {
+    pub fn new(node: &Node<Svc>, ns: &str) -> Result<Self, IpcError> {
+        let service = open_frame_service(node, ns)?;
+        let subscriber = service
+            .subscriber_builder()
+            .buffer_size(FRAME_SUBSCRIBER_BUFFER)
+            .create()
+            .map_err(|e| err("frame subscriber", &crate::frames(ns), e))?;
+        let listener = open_event(node, &ready_event(&crate::frames(ns)))?
+            .listener_builder()
+            .create()
+            .map_err(|e| err("frame listener", &crate::frames(ns), e))?;
+        Ok(Self { subscriber, listener })
+    }
+
+    /// The next queued frame, if any.
+    pub fn receive(&self) -> Result<Option<FrameSample>, IpcError> {
+        self.subscriber
+            .receive()
+            .map_err(|e| err("frame receive", "frames", e))
+    }
+
+    /// The newest queued frame, dropping older ones; returns it with the number skipped.
+    pub fn receive_newest(&self) -> Result<(Option<FrameSample>, u64), IpcError> {
+        let mut newest = None;
+        let mut skipped = 0u64;
+        while let Some(s) = self.receive()? {
+            if newest.is_some() {
+                skipped += 1;
+            }
+            newest = Some(s);
+        }
+        Ok((newest, skipped))
+    }
+
+    /// Blocks until a publisher signals a new frame or the timeout passes.
+    pub fn wait(&self, timeout: Duration) -> Result<(), IpcError> {
+        self.listener
+            .timed_wait(|_| {}, timeout)
+            .map(|_| ())
+            .map_err(|e| err("frame wait", "frames", e))
+    }
+}
+
+/// The name of the event service that signals new samples on `service`.
+pub fn ready_event(service: &str) -> String {
+    format!("{service}/ready")
+}
+
+/// A fixed-size message type that can cross the process boundary.
+pub trait Message: Debug + Copy + ZeroCopySend + 'static {}
+impl<T: Debug + Copy + ZeroCopySend + 'static> Message for T {}
+
+/// Publishes small fixed-size messages by copy and wakes waiting subscribers.
+pub struct MessagePublisher<T: Message> {
+    publisher: Publisher<Svc, T, ()>,
+    notifier: Notifier<Svc>,
+    name: String,
+}
+
+fn open_message_service<T: Message>(
+    node: &Node<Svc>,
+    name: &str,
+) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<Svc, T, ()>, IpcError> {
+    node.service_builder(&service_name(name)?)
+        .publish_subscribe::<T>()
+        .max_publishers(2)
+        .max_subscribers(8)
+        .subscriber_max_buffer_size(MESSAGE_SUBSCRIBER_BUFFER)
+        .history_size(1)
+        .enable_safe_overflow(true)
+        .open_or_create()
+        .map_err(|e| err("message service", name, e))
+}
+
+impl<T: Message> MessagePublisher<T> {
+    pub fn new(node: &Node<Svc>, name: &str) -> Result<Self, IpcError> {
+        let publisher = open_message_service::<T>(node, name)?
+            .publisher_builder()
+            .create()
+            .map_err(|e| err("publisher", name, e))?;
+        let notifier = open_event(node, &ready_event(name))?
+            .notifier_builder()
+            .create()
+            .map_err(|e| err("notifier", name, e))?;
+        Ok(Self {
+            publisher,
+            notifier,
+            name: name.to_string(),
+        })
+    }
+
+    pub fn publish(&self, msg: &T) -> Result<usize, IpcError> {
+        let n = self
+            .publisher
+            .send_copy(*msg)
+            .map_err(|e| err("send", &self.name, e))?;
+        let _ = self.notifier.notify();
+        Ok(n)
+    }
+}
+
+/// Receives small fixed-size messages by copy.
+pub struct MessageSubscriber<T: Message> {
+    subscriber: Subscriber<Svc, T, ()>,
+    listener: Listener<Svc>,
+    name: String,
+}
+
+impl<T: Message> MessageSubscriber<T> {
+    pub fn new(node: &Node<Svc>, name: &str) -> Result<Self, IpcError> {
+        let subscriber = open_message_service::<T>(node, name)?
+            .subscriber_builder()
+            .create()
+            .map_err(|e| err("subscriber", name, e))?;
+        let listener = open_event(node, &ready_event(name))?
+            .listener_builder()
+            .create()
+            .map_err(|e| err("listener", name, e))?;
+        Ok(Self {
+            subscriber,
+            listener,
+            name: name.to_string(),
+        })
+    }
+
+    /// The next queued message, copied out of shared memory (the sender cannot change it
+    /// under us while we validate and use it).
+    pub fn receive(&self) -> Result<Option<T>, IpcError> {
+        match self
+            .subscriber
+            .receive()
+            .map_err(|e| err("receive", &self.name, e))?
+        {
+            Some(s) => Ok(Some(*s.payload())),
+            None => Ok(None),
+        }
+    }
+
+    /// Blocks until a publisher signals a new message or the timeout passes.
+    pub fn wait(&self, timeout: Duration) -> Result<(), IpcError> {
+        self.listener
+            .timed_wait(|_| {}, timeout)
+            .map(|_| ())
+            .map_err(|e| err("wait", &self.name, e))
+    }
+}
