@@ -1,5 +1,6 @@
 use crate::Validator;
 use serde::{Deserialize, Serialize};
+use std::path::PathBuf;
 
 /// Time of day of the simulated light (paper 2.2: morning, noon, afternoon).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -29,6 +30,16 @@ pub struct DepthNoiseConfig {
     pub flying_pixel_rate: f64,
     /// Probability per pixel of a gross outlier.
     pub outlier_rate: f64,
+    /// Pixels this close (px) to a depth discontinuity count as occlusion-edge pixels.
+    pub edge_band_px: u32,
+    /// A neighbour step larger than this (mm) is a depth discontinuity.
+    pub edge_step_mm: f64,
+    /// Outliers come in square patches of this side (a wrong stereo match covers a block).
+    pub outlier_patch_px: u32,
+    /// Closer than this the D435i reports no depth (min-Z).
+    pub min_depth_m: f64,
+    /// Farther than this the D435i reports no depth.
+    pub max_depth_m: f64,
 }
 
 impl Default for DepthNoiseConfig {
@@ -42,6 +53,11 @@ impl Default for DepthNoiseConfig {
             specular_hole_rate: 0.8,
             flying_pixel_rate: 0.1,
             outlier_rate: 0.001,
+            edge_band_px: 1,
+            edge_step_mm: 25.0,
+            outlier_patch_px: 3,
+            min_depth_m: 0.2,
+            max_depth_m: 6.0,
         }
     }
 }
@@ -51,7 +67,13 @@ impl Default for DepthNoiseConfig {
 #[serde(deny_unknown_fields, default)]
 pub struct SimConfig {
     pub seed: u64,
+    /// Potted plants in the field, placed in rows of `plants_per_row`.
     pub plants: u32,
+    pub plants_per_row: u32,
+    /// Pot centre to pot centre along a row.
+    pub plant_spacing_m: f64,
+    /// Each further row stands this much farther from the camera.
+    pub row_spacing_m: f64,
     pub min_fruit_per_plant: u32,
     pub max_fruit_per_plant: u32,
     /// Plants stand this far from the camera at the initial pose (paper: 0.5-0.8 m).
@@ -61,6 +83,21 @@ pub struct SimConfig {
     /// Amplitude of the breeze sway of leaves and fruit.
     pub wind_amplitude_mm: f64,
     pub gusts: bool,
+    /// Relative weights of the requested occlusion levels none, light, moderate, heavy
+    /// (paper Table 7 has them about equal).
+    pub occlusion_weights: [f64; 4],
+    /// The true camera pose in the tool frame (row-major 4x4, mm). The robot only knows its
+    /// calibrated estimate, `planning.tool_T_camera`; the default differs from it by a few mm
+    /// and 0.4 deg, as a hand-eye calibration would.
+    pub tool_T_camera_true: [f64; 16],
+    /// Brown-Conrady coefficients k1, k2, p1, p2, k3 of the modelled color lens (forward model:
+    /// ideal normalised coordinates to observed ones, as OpenCV).
+    pub distortion_coeffs: [f64; 5],
+    /// Standard deviation of the color sensor noise, in 8-bit levels.
+    pub color_noise_std: f64,
+    /// Write per-frame ground truth (JSON lines) here from the capture `sim` backend; off when
+    /// unset. The pipeline never reads it.
+    pub ground_truth_path: Option<PathBuf>,
     pub depth_noise: DepthNoiseConfig,
     /// Emulated arm motion durations are divided by this (camera and pipeline are unchanged).
     pub time_scale: f64,
@@ -70,7 +107,10 @@ impl Default for SimConfig {
     fn default() -> Self {
         Self {
             seed: 1,
-            plants: 1,
+            plants: 3,
+            plants_per_row: 3,
+            plant_spacing_m: 0.35,
+            row_spacing_m: 0.6,
             min_fruit_per_plant: 1,
             max_fruit_per_plant: 8,
             min_distance_m: 0.5,
@@ -78,6 +118,28 @@ impl Default for SimConfig {
             lighting: Lighting::Noon,
             wind_amplitude_mm: 3.0,
             gusts: false,
+            occlusion_weights: [1.0; 4],
+            tool_T_camera_true: [
+                1.0,
+                0.0,
+                0.0,
+                1.2, //
+                0.0,
+                0.9999756307053947,
+                -0.0069812602979615525,
+                -61.5, //
+                0.0,
+                0.0069812602979615525,
+                0.9999756307053947,
+                42.0, //
+                0.0,
+                0.0,
+                0.0,
+                1.0,
+            ],
+            distortion_coeffs: [-0.055, 0.065, 0.0008, -0.0005, -0.021],
+            color_noise_std: 2.0,
+            ground_truth_path: None,
             depth_noise: DepthNoiseConfig::default(),
             time_scale: 1.0,
         }
@@ -100,7 +162,21 @@ impl SimConfig {
         if self.min_distance_m > self.max_distance_m {
             v.fail("sim.max_distance_m", "must be at least sim.min_distance_m");
         }
+        v.range_u32("sim.plants_per_row", self.plants_per_row, 1, 100);
+        v.range_f64("sim.plant_spacing_m", self.plant_spacing_m, 0.1, 5.0);
+        v.range_f64("sim.row_spacing_m", self.row_spacing_m, 0.1, 10.0);
         v.range_f64("sim.wind_amplitude_mm", self.wind_amplitude_mm, 0.0, 200.0);
+        for w in self.occlusion_weights {
+            v.range_f64("sim.occlusion_weights", w, 0.0, 1000.0);
+        }
+        if self.occlusion_weights.iter().sum::<f64>() <= 0.0 {
+            v.fail("sim.occlusion_weights", "at least one weight must be positive");
+        }
+        validate_rigid("sim.tool_T_camera_true", &self.tool_T_camera_true, v);
+        for c in self.distortion_coeffs {
+            v.range_f64("sim.distortion_coeffs", c, -1.0, 1.0);
+        }
+        v.range_f64("sim.color_noise_std", self.color_noise_std, 0.0, 50.0);
         let n = &self.depth_noise;
         v.range_f64_open_low("sim.depth_noise.baseline_mm", n.baseline_mm, 0.0, 1000.0);
         v.range_f64("sim.depth_noise.subpixel", n.subpixel, 0.0, 10.0);
@@ -113,6 +189,61 @@ impl SimConfig {
         ] {
             v.range_f64(k, x, 0.0, 1.0);
         }
+        v.range_u32("sim.depth_noise.edge_band_px", n.edge_band_px, 0, 16);
+        v.range_f64_open_low("sim.depth_noise.edge_step_mm", n.edge_step_mm, 0.0, 10_000.0);
+        v.range_u32("sim.depth_noise.outlier_patch_px", n.outlier_patch_px, 1, 32);
+        v.range_f64("sim.depth_noise.min_depth_m", n.min_depth_m, 0.0, 10.0);
+        v.range_f64("sim.depth_noise.max_depth_m", n.max_depth_m, 0.1, 65.0);
+        if n.min_depth_m >= n.max_depth_m {
+            v.fail(
+                "sim.depth_noise.max_depth_m",
+                "must exceed sim.depth_noise.min_depth_m",
+            );
+        }
         v.range_f64_open_low("sim.time_scale", self.time_scale, 0.0, 1000.0);
+    }
+}
+
+/// A row-major 4x4 must be a rigid transform: finite, last row [0 0 0 1], orthonormal rotation.
+fn validate_rigid(key: &str, t: &[f64; 16], v: &mut Validator) {
+    v.finite(key, t);
+    if t[12] != 0.0 || t[13] != 0.0 || t[14] != 0.0 || t[15] != 1.0 {
+        v.fail(key, "last row must be [0, 0, 0, 1]");
+    }
+    for i in 0..3 {
+        for j in 0..3 {
+            let dot: f64 = (0..3).map(|k| t[4 * k + i] * t[4 * k + j]).sum();
+            let expect = if i == j { 1.0 } else { 0.0 };
+            // Written so that NaN fails too.
+            let orthonormal = (dot - expect).abs() <= 1e-6;
+            if !orthonormal {
+                v.fail(key, "rotation part must be orthonormal");
+                return;
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use crate::Config;
+    use std::path::Path;
+
+    #[test]
+    fn sim_defaults_are_valid_and_true_hand_eye_differs_from_estimate() {
+        let c = Config::from_toml_str("", Path::new("t.toml")).expect("defaults");
+        assert_ne!(c.sim.tool_T_camera_true, c.planning.tool_T_camera);
+        assert_eq!(c.sim.depth_noise.baseline_mm, 50.0);
+        assert!(c.sim.ground_truth_path.is_none());
+    }
+
+    #[test]
+    fn bad_sim_values_name_their_keys() {
+        let text = "[sim]\ntool_T_camera_true = [2.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0]\nocclusion_weights = [0.0, 0.0, 0.0, 0.0]\n[sim.depth_noise]\nmin_depth_m = 7.0\n";
+        let e = Config::from_toml_str(text, Path::new("t.toml")).expect_err("invalid");
+        let s = e.to_string();
+        assert!(s.contains("sim.tool_T_camera_true"), "{s}");
+        assert!(s.contains("sim.occlusion_weights"), "{s}");
+        assert!(s.contains("sim.depth_noise.max_depth_m"), "{s}");
     }
 }
