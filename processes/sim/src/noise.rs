@@ -1,0 +1,454 @@
+//! The D435i depth model applied to a clean render.
+//!
+//! - Range: no depth nearer than `min_depth_m` (the stereo min-Z) or beyond `max_depth_m`.
+//! - Gaussian error with the stereo RMS `sigma(Z) = Z^2 * subpixel / (f * B)` (Z, B in mm,
+//!   f = depth imager focal in px): with B = 50 mm, subpixel 0.08, f = 400 px that is 1 mm
+//!   at 0.5 m and 4 mm at 1 m. Per pixel independent; quantised to 1 mm (Z16, scale 0.001).
+//! - Occlusion edges: pixels within `edge_band_px` of a depth step larger than
+//!   `edge_step_mm` lose their depth with probability `edge_hole_rate`; of those that keep
+//!   it, a share `flying_pixel_rate` becomes a flying pixel somewhere between the near and
+//!   the far side.
+//! - Specular spots on the glossy fruit lose their depth with probability
+//!   `specular_hole_rate`.
+//! - Gross outliers (a wrong stereo match, paper Figure 12): square patches of side
+//!   `outlier_patch_px` pushed 10-40 % nearer or farther; patches start so that the share of
+//!   affected pixels is `outlier_rate`.
+
+use crate::render::depth_mm;
+use pepper_config::DepthNoiseConfig;
+
+/// What the noise model did to one frame (for tests and statistics).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct NoiseStats {
+    /// Pixels with clean depth inside the range.
+    pub valid_in: u64,
+    pub range_holes: u64,
+    pub edge_pixels: u64,
+    pub edge_holes: u64,
+    pub flying_pixels: u64,
+    pub specular_pixels: u64,
+    pub specular_holes: u64,
+    pub outlier_pixels: u64,
+}
+
+/// A small fast generator (wyrand); quality is ample for sensor noise.
+#[derive(Debug, Clone)]
+struct FastRng(u64);
+
+impl FastRng {
+    #[inline(always)]
+    fn next(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0xA076_1D64_78BD_642F);
+        let t = (self.0 as u128).wrapping_mul((self.0 ^ 0xE703_7ED1_A0B4_28DB) as u128);
+        ((t >> 64) as u64) ^ (t as u64)
+    }
+}
+
+/// Standard normal quantile (Acklam's rational approximation, |error| < 1.2e-9).
+fn normal_quantile(p: f64) -> f64 {
+    const A: [f64; 6] = [
+        -3.969683028665376e1,
+        2.209460984245205e2,
+        -2.759285104469687e2,
+        1.383577518672690e2,
+        -3.066479806614716e1,
+        2.506628277459239,
+    ];
+    const B: [f64; 5] = [
+        -5.447609879822406e1,
+        1.615858368580409e2,
+        -1.556989798598866e2,
+        6.680131188771972e1,
+        -1.328068155288572e1,
+    ];
+    const C: [f64; 6] = [
+        -7.784894002430293e-3,
+        -3.223964580411365e-1,
+        -2.400758277161838,
+        -2.549732539343734,
+        4.374664141464968,
+        2.938163982698783,
+    ];
+    const D: [f64; 4] = [
+        7.784695709041462e-3,
+        3.224671290700398e-1,
+        2.445134137142996,
+        3.754408661907416,
+    ];
+    let plow = 0.02425;
+    if p < plow {
+        let q = (-2.0 * p.ln()).sqrt();
+        (((((C[0] * q + C[1]) * q + C[2]) * q + C[3]) * q + C[4]) * q + C[5])
+            / ((((D[0] * q + D[1]) * q + D[2]) * q + D[3]) * q + 1.0)
+    } else if p <= 1.0 - plow {
+        let q = p - 0.5;
+        let r = q * q;
+        (((((A[0] * r + A[1]) * r + A[2]) * r + A[3]) * r + A[4]) * r + A[5]) * q
+            / (((((B[0] * r + B[1]) * r + B[2]) * r + B[3]) * r + B[4]) * r + 1.0)
+    } else {
+        -normal_quantile(1.0 - p)
+    }
+}
+
+const NORMAL_BITS: u32 = 16;
+
+pub struct DepthNoise {
+    pub config: DepthNoiseConfig,
+    rng: FastRng,
+    /// Standard normal values at the centres of 2^16 equal-probability bins.
+    normal: Vec<f32>,
+    depth: Vec<f32>,
+    edge: Vec<u8>,
+    events: Vec<(usize, f32)>,
+}
+
+impl DepthNoise {
+    pub fn new(config: DepthNoiseConfig, seed: u64) -> Self {
+        let n = 1usize << NORMAL_BITS;
+        let normal = (0..n)
+            .map(|i| normal_quantile((i as f64 + 0.5) / n as f64) as f32)
+            .collect();
+        Self {
+            config,
+            rng: FastRng(seed ^ 0x6E6F_6973_6521),
+            normal,
+            depth: Vec::new(),
+            edge: Vec::new(),
+            events: Vec::new(),
+        }
+    }
+
+    /// The stereo RMS depth error at camera depth `z_mm`.
+    pub fn sigma_mm(&self, z_mm: f64) -> f64 {
+        let c = &self.config;
+        z_mm * z_mm * c.subpixel / (c.depth_focal_px * c.baseline_mm)
+    }
+
+    /// Writes little-endian Z16 (mm) into `out_z16` from a clean `1/z` buffer, the part ids
+    /// and the specular flags of the same render.
+    pub fn apply(
+        &mut self,
+        inv_z: &[f32],
+        ids: &[u16],
+        spec: &[u8],
+        width: usize,
+        height: usize,
+        out_z16: &mut [u8],
+    ) -> NoiseStats {
+        let n = width * height;
+        debug_assert!(inv_z.len() == n && ids.len() == n && spec.len() == n && out_z16.len() == 2 * n);
+        let mut stats = NoiseStats::default();
+        self.depth.resize(n, 0.0);
+        for (d, iz) in self.depth.iter_mut().zip(inv_z) {
+            *d = depth_mm(*iz);
+        }
+        let cfg = self.config.clone();
+        if !cfg.enabled {
+            for (i, d) in self.depth.iter().enumerate() {
+                let v = d.round().clamp(0.0, 65535.0) as u16;
+                out_z16[2 * i..2 * i + 2].copy_from_slice(&v.to_le_bytes());
+            }
+            return stats;
+        }
+        self.mark_edges(width, height, cfg.edge_step_mm as f32, cfg.edge_band_px);
+        let (zmin, zmax) = (
+            (cfg.min_depth_m * 1000.0) as f32,
+            (cfg.max_depth_m * 1000.0) as f32,
+        );
+        let k_sigma = (cfg.subpixel / (cfg.depth_focal_px * cfg.baseline_mm)) as f32;
+        let p32 = |p: f64| (p.clamp(0.0, 1.0) * 4_294_967_295.0) as u64;
+        let edge_hole = p32(cfg.edge_hole_rate);
+        let flying = p32(cfg.flying_pixel_rate);
+        let spec_hole = p32(cfg.specular_hole_rate);
+        let patch = cfg.outlier_patch_px.max(1) as usize;
+        let event = p32(cfg.outlier_rate / (patch * patch) as f64);
+        self.events.clear();
+        let normal = &self.normal;
+        for y in 0..height {
+            for x in 0..width {
+                let i = y * width + x;
+                let z = self.depth[i];
+                let mut out = 0.0f32;
+                if z > 0.0 {
+                    if z < zmin || z > zmax {
+                        stats.range_holes += 1;
+                    } else {
+                        stats.valid_in += 1;
+                        let r = self.rng.next();
+                        let g = normal[(r >> (64 - NORMAL_BITS)) as usize];
+                        let u1 = r & 0xFFFF_FFFF;
+                        out = z + g * k_sigma * z * z;
+                        if self.edge[i] != 0 {
+                            stats.edge_pixels += 1;
+                            if u1 < edge_hole {
+                                stats.edge_holes += 1;
+                                out = 0.0;
+                            } else {
+                                let r2 = self.rng.next();
+                                if (r2 & 0xFFFF_FFFF) < flying {
+                                    stats.flying_pixels += 1;
+                                    out = self.flying_depth(
+                                        i,
+                                        x,
+                                        y,
+                                        width,
+                                        height,
+                                        (r2 >> 40) as f32 / (1u64 << 24) as f32,
+                                    );
+                                }
+                            }
+                        } else if spec[i] != 0 {
+                            stats.specular_pixels += 1;
+                            if u1 < spec_hole {
+                                stats.specular_holes += 1;
+                                out = 0.0;
+                            }
+                        }
+                        if event > 0 {
+                            let r3 = self.rng.next();
+                            if (r3 & 0xFFFF_FFFF) < event {
+                                let mag = 0.1 + 0.3 * ((r3 >> 40) & 0xFFFF) as f32 / 65535.0;
+                                let sign = if (r3 >> 63) != 0 { 1.0 } else { -1.0 };
+                                self.events.push((i, 1.0 + sign * mag));
+                            }
+                        }
+                        let _ = ids;
+                    }
+                }
+                let v = out.round().clamp(0.0, 65535.0) as u16;
+                out_z16[2 * i..2 * i + 2].copy_from_slice(&v.to_le_bytes());
+            }
+        }
+        // Outlier patches: every pixel of the patch that has depth takes the wrong match.
+        for k in 0..self.events.len() {
+            let (i, factor) = self.events[k];
+            let (x0, y0) = (i % width, i / width);
+            for y in y0..(y0 + patch).min(height) {
+                for x in x0..(x0 + patch).min(width) {
+                    let j = y * width + x;
+                    let cur = u16::from_le_bytes([out_z16[2 * j], out_z16[2 * j + 1]]);
+                    if cur == 0 {
+                        continue;
+                    }
+                    let v = (self.depth[j] * factor).round().clamp(1.0, 65535.0) as u16;
+                    out_z16[2 * j..2 * j + 2].copy_from_slice(&v.to_le_bytes());
+                    stats.outlier_pixels += 1;
+                }
+            }
+        }
+        stats
+    }
+
+    /// A depth between the nearest and farthest valid 4-neighbour (a flying pixel).
+    fn flying_depth(&self, i: usize, x: usize, y: usize, w: usize, h: usize, u: f32) -> f32 {
+        let mut lo = self.depth[i];
+        let mut hi = self.depth[i];
+        let mut look = |j: usize| {
+            let d = self.depth[j];
+            if d > 0.0 {
+                lo = lo.min(d);
+                hi = hi.max(d);
+            }
+        };
+        if x > 0 {
+            look(i - 1);
+        }
+        if x + 1 < w {
+            look(i + 1);
+        }
+        if y > 0 {
+            look(i - w);
+        }
+        if y + 1 < h {
+            look(i + w);
+        }
+        lo + (0.2 + 0.6 * u) * (hi - lo)
+    }
+
+    /// Marks pixels within `band` of a depth step (or of the edge of a surface against
+    /// nothing, such as a leaf against the sky).
+    fn mark_edges(&mut self, w: usize, h: usize, step: f32, band: u32) {
+        let n = w * h;
+        self.edge.clear();
+        self.edge.resize(n, 0);
+        if band == 0 {
+            return;
+        }
+        let d = &self.depth;
+        let is_step = |a: f32, b: f32| -> bool { (a > 0.0) != (b > 0.0) || (a - b).abs() > step };
+        for y in 0..h {
+            let row = y * w;
+            for x in 0..w {
+                let i = row + x;
+                if x + 1 < w && is_step(d[i], d[i + 1]) {
+                    self.edge[i] = 1;
+                    self.edge[i + 1] = 1;
+                }
+                if y + 1 < h && is_step(d[i], d[i + w]) {
+                    self.edge[i] = 1;
+                    self.edge[i + w] = 1;
+                }
+            }
+        }
+        for _ in 1..band {
+            let prev = self.edge.clone();
+            for y in 0..h {
+                for x in 0..w {
+                    let i = y * w + x;
+                    if prev[i] != 0 {
+                        continue;
+                    }
+                    let near = (x > 0 && prev[i - 1] != 0)
+                        || (x + 1 < w && prev[i + 1] != 0)
+                        || (y > 0 && prev[i - w] != 0)
+                        || (y + 1 < h && prev[i + w] != 0);
+                    if near {
+                        self.edge[i] = 1;
+                    }
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn plane(z: f32, w: usize, h: usize) -> (Vec<f32>, Vec<u16>, Vec<u8>) {
+        (vec![1.0 / z; w * h], vec![1; w * h], vec![0; w * h])
+    }
+
+    fn z16(out: &[u8]) -> Vec<u16> {
+        out.chunks_exact(2)
+            .map(|c| u16::from_le_bytes([c[0], c[1]]))
+            .collect()
+    }
+
+    #[test]
+    fn quantile_is_accurate() {
+        assert!(normal_quantile(0.5).abs() < 1e-9);
+        assert!((normal_quantile(0.975) - 1.959964).abs() < 1e-5);
+        assert!((normal_quantile(0.001) + 3.090232).abs() < 1e-5);
+    }
+
+    #[test]
+    fn measured_rms_matches_the_stereo_formula_at_half_and_one_metre() {
+        let cfg = DepthNoiseConfig {
+            outlier_rate: 0.0,
+            ..Default::default()
+        };
+        let mut noise = DepthNoise::new(cfg, 7);
+        let (w, h) = (640, 360);
+        for z in [500.0f32, 1000.0] {
+            let (iz, ids, spec) = plane(z, w, h);
+            let mut out = vec![0u8; w * h * 2];
+            noise.apply(&iz, &ids, &spec, w, h, &mut out);
+            // Skip the image border: edge marking treats the frame edge as nothing.
+            let vals = z16(&out);
+            let mut sum2 = 0.0;
+            let mut count = 0.0;
+            for y in 2..h - 2 {
+                for x in 2..w - 2 {
+                    let v = vals[y * w + x] as f64;
+                    sum2 += (v - z as f64).powi(2);
+                    count += 1.0;
+                }
+            }
+            let rms = (sum2 / count).sqrt();
+            let want = noise.sigma_mm(z as f64);
+            // Quantisation to 1 mm adds 1/12 mm^2 of variance.
+            let want_q = (want * want + 1.0 / 12.0).sqrt();
+            assert!(
+                (rms - want_q).abs() / want_q < 0.10,
+                "z {z}: rms {rms:.3} vs formula {want:.3}"
+            );
+            assert!(
+                (rms - want).abs() / want < 0.10,
+                "z {z}: rms {rms:.3} vs formula {want:.3}"
+            );
+        }
+        let n = DepthNoise::new(DepthNoiseConfig::default(), 1);
+        assert!((n.sigma_mm(500.0) - 1.0).abs() < 1e-9 && (n.sigma_mm(1000.0) - 4.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn hole_flying_and_outlier_rates_match_their_settings() {
+        let cfg = DepthNoiseConfig {
+            edge_hole_rate: 0.4,
+            specular_hole_rate: 0.7,
+            flying_pixel_rate: 0.25,
+            outlier_rate: 0.004,
+            edge_band_px: 1,
+            ..Default::default()
+        };
+        let (w, h) = (800, 600);
+        // Vertical stripes alternating 600 / 900 mm: many edges. A specular square in the middle.
+        let mut iz = vec![0.0f32; w * h];
+        let mut spec = vec![0u8; w * h];
+        for y in 0..h {
+            for x in 0..w {
+                let z = if (x / 20) % 2 == 0 { 600.0 } else { 900.0 };
+                iz[y * w + x] = 1.0 / z;
+                if (200..400).contains(&x) && (200..400).contains(&y) && x % 20 > 2 && x % 20 < 17 {
+                    spec[y * w + x] = 1;
+                }
+            }
+        }
+        let ids = vec![1u16; w * h];
+        let mut noise = DepthNoise::new(cfg.clone(), 11);
+        let mut out = vec![0u8; w * h * 2];
+        let s = noise.apply(&iz, &ids, &spec, w, h, &mut out);
+        let rate = |a: u64, b: u64| a as f64 / b as f64;
+        assert!(s.edge_pixels > 10_000 && s.specular_pixels > 10_000, "{s:?}");
+        assert!((rate(s.edge_holes, s.edge_pixels) - 0.4).abs() < 0.02, "{s:?}");
+        assert!(
+            (rate(s.specular_holes, s.specular_pixels) - 0.7).abs() < 0.02,
+            "{s:?}"
+        );
+        assert!(
+            (rate(s.flying_pixels, s.edge_pixels - s.edge_holes) - 0.25).abs() < 0.02,
+            "{s:?}"
+        );
+        // Outlier patches land on pixels that kept depth; the share of valid pixels affected
+        // is the setting minus the holes' share, within sampling error.
+        let valid_out = z16(&out).iter().filter(|v| **v != 0).count() as u64;
+        let outlier_share = rate(s.outlier_pixels, valid_out);
+        assert!(
+            (outlier_share - 0.004).abs() < 0.0012,
+            "outliers {outlier_share} {s:?}"
+        );
+        // Holes are really zero in the output, and flying pixels lie between the two sides.
+        let vals = z16(&out);
+        let zeros = vals.iter().filter(|v| **v == 0).count() as u64;
+        assert_eq!(zeros, s.edge_holes + s.specular_holes);
+        let between = vals.iter().filter(|v| **v > 640 && **v < 860).count() as u64;
+        assert!(
+            between as f64 >= 0.8 * s.flying_pixels as f64,
+            "{between} vs {}",
+            s.flying_pixels
+        );
+    }
+
+    #[test]
+    fn range_limits_and_disabled_model() {
+        let (w, h) = (64, 64);
+        let mut noise = DepthNoise::new(DepthNoiseConfig::default(), 3);
+        for (z, valid) in [(150.0f32, false), (7000.0, false), (800.0, true)] {
+            let (iz, ids, spec) = plane(z, w, h);
+            let mut out = vec![0u8; w * h * 2];
+            let s = noise.apply(&iz, &ids, &spec, w, h, &mut out);
+            let centre = z16(&out)[32 * w + 32];
+            assert_eq!(centre != 0, valid, "z {z}: {s:?}");
+        }
+        let off = DepthNoiseConfig {
+            enabled: false,
+            ..Default::default()
+        };
+        let mut clean = DepthNoise::new(off, 3);
+        let (iz, ids, spec) = plane(777.0, w, h);
+        let mut out = vec![0u8; w * h * 2];
+        clean.apply(&iz, &ids, &spec, w, h, &mut out);
+        assert!(z16(&out).iter().all(|v| *v == 777));
+    }
+}
