@@ -5,8 +5,10 @@
 //! - [`render`]: the software rasterizer (color, aligned depth, part ids).
 //! - [`noise`]: the D435i depth noise model.
 //! - [`truth`]: per-frame ground truth (junction boxes, 3D points, occlusion).
+//! - [`cli`]: `pepper sim dataset | sequence | snapshot`.
 
 pub mod camera;
+pub mod cli;
 mod gen;
 pub mod light;
 pub mod math;
