@@ -12,6 +12,7 @@ mod error;
 mod inference;
 mod planning;
 mod sim;
+mod stage_args;
 mod supervisor;
 mod tracking;
 
@@ -22,6 +23,7 @@ pub use error::*;
 pub use inference::*;
 pub use planning::*;
 pub use sim::*;
+pub use stage_args::*;
 pub use supervisor::*;
 pub use tracking::*;
 

@@ -238,10 +238,17 @@ impl FrameSubscriber {
 
     /// Blocks until a publisher signals a new frame or the timeout passes.
     pub fn wait(&self, timeout: Duration) -> Result<(), IpcError> {
-        self.listener
-            .timed_wait(|_| {}, timeout)
-            .map(|_| ())
-            .map_err(|e| err("frame wait", "frames", e))
+        wait_listener(&self.listener, timeout, "frames")
+    }
+}
+
+/// Waits for a notification. A signal (SIGTERM, SIGINT) interrupting the wait is not an error:
+/// the caller's next `Node::wait` reports the termination request.
+fn wait_listener(listener: &Listener<Svc>, timeout: Duration, name: &str) -> Result<(), IpcError> {
+    use iceoryx2::port::listener::ListenerWaitError;
+    match listener.timed_wait(|_| {}, timeout) {
+        Ok(_) | Err(ListenerWaitError::InterruptSignal) => Ok(()),
+        Err(e) => Err(err("wait", name, e)),
     }
 }
 
@@ -342,9 +349,6 @@ impl<T: Message> MessageSubscriber<T> {
 
     /// Blocks until a publisher signals a new message or the timeout passes.
     pub fn wait(&self, timeout: Duration) -> Result<(), IpcError> {
-        self.listener
-            .timed_wait(|_| {}, timeout)
-            .map(|_| ())
-            .map_err(|e| err("wait", &self.name, e))
+        wait_listener(&self.listener, timeout, &self.name)
     }
 }

@@ -11,6 +11,7 @@ pub mod ipc;
 pub mod messages;
 pub mod reject;
 pub mod services;
+pub mod stage;
 pub mod time;
 
 pub use frame::*;

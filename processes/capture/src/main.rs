@@ -1,1 +1,88 @@
-fn main() {}
+//! `pepper-capture`: loans frame samples, lets the configured backend write pixels into them,
+//! and publishes them.
+
+use anyhow::Context;
+use clap::Parser;
+use pepper_capture::{open_source, CaptureError};
+use pepper_config::StageArgs;
+use pepper_shared_types::ipc::{create_node, FramePublisher};
+use pepper_shared_types::stage::{init_stage_logging, StageRuntime};
+use pepper_shared_types::StageId;
+use std::time::Duration;
+
+#[derive(Parser)]
+#[command(about = "Capture stage: camera frames into shared memory")]
+struct Cli {
+    #[command(flatten)]
+    stage: StageArgs,
+}
+
+fn main() {
+    init_stage_logging();
+    let cli = Cli::parse();
+    let config = cli.stage.load_or_exit("capture");
+    if let Err(e) = run(&config) {
+        log::error!("{e:#}");
+        std::process::exit(1);
+    }
+}
+
+fn run(config: &pepper_config::Config) -> anyhow::Result<()> {
+    let ns = &config.ipc.namespace;
+    let mut source = open_source(config).context("opening the camera backend")?;
+    let profile = source.profile();
+    let node = create_node(StageId::Capture)?;
+    let publisher = FramePublisher::new(&node, ns, profile.payload_bytes())?;
+    let mut runtime = StageRuntime::new(
+        &node,
+        ns,
+        StageId::Capture,
+        Duration::from_millis(config.supervisor.heartbeat_period_ms),
+    )?;
+    log::info!(
+        "streaming {}x{} @ {} FPS from {:?} backend ({} bytes per frame)",
+        profile.width,
+        profile.height,
+        profile.fps,
+        config.camera.backend,
+        profile.payload_bytes()
+    );
+    let mut sequence = 0u64;
+    let mut timeouts = 0u64;
+    loop {
+        // Reports SIGTERM/SIGINT received by iceoryx2's handler.
+        if node.wait(Duration::ZERO).is_err() {
+            log::info!("termination requested after {sequence} frames");
+            break;
+        }
+        runtime.tick();
+        let mut loan = publisher.loan()?;
+        let payload = loan.payload_mut();
+        let (color, depth) = payload.split_at_mut(profile.color_bytes());
+        match source.next_frame(color, depth) {
+            Ok(meta) => {
+                *loan.header_mut() = profile.header(sequence, &meta);
+                loan.send()?;
+                runtime.count_in();
+                runtime.count_out();
+                runtime.record_latency_ns(pepper_shared_types::time::monotonic_ns().saturating_sub(meta.capture_time_ns));
+                sequence += 1;
+            }
+            Err(CaptureError::EndOfStream) => {
+                log::info!("end of stream after {sequence} frames");
+                // Keep beating until told to stop, so the supervisor sees a finished, healthy stage.
+                while node.wait(Duration::from_millis(50)).is_ok() {
+                    runtime.tick();
+                }
+                break;
+            }
+            Err(CaptureError::Timeout(why)) => {
+                timeouts += 1;
+                runtime.custom[0] = timeouts;
+                log::warn!("frame timeout ({timeouts} so far): {why}");
+            }
+            Err(e) => return Err(e.into()),
+        }
+    }
+    Ok(())
+}
