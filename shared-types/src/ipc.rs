@@ -61,13 +61,18 @@ pub fn init_logging() {
 /// Creates this process's node. Node creation also removes the resources of nodes whose
 /// processes died (after a `kill -9`), so a restarted stage reattaches cleanly.
 pub fn create_node(stage: StageId) -> Result<Node<Svc>, IpcError> {
-    let name = NodeName::new(stage.name()).map_err(|_| IpcError::Name(stage.name().into()))?;
+    create_named_node(stage.name())
+}
+
+/// Creates a node for a process that is not a pipeline stage (the supervisor, tools).
+pub fn create_named_node(name: &str) -> Result<Node<Svc>, IpcError> {
+    let node_name = NodeName::new(name).map_err(|_| IpcError::Name(name.into()))?;
     NodeBuilder::new()
-        .name(&name)
-        // Stages handle SIGTERM themselves through `Node::wait`, which reports it.
+        .name(&node_name)
+        // Processes handle SIGTERM themselves through `Node::wait`, which reports it.
         .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
         .create::<Svc>()
-        .map_err(|e| err("node creation", stage.name(), e))
+        .map_err(|e| err("node creation", name, e))
 }
 
 /// Removes the resources of every dead node (processes killed with SIGKILL). Returns how many

@@ -37,8 +37,16 @@ pub struct StageRuntime {
 }
 
 impl StageRuntime {
-    pub fn new(node: &Node<Svc>, ns: &str, stage: StageId, heartbeat_period: Duration) -> Result<Self, IpcError> {
-        let restarts = std::env::var(RESTARTS_ENV).ok().and_then(|v| v.parse().ok()).unwrap_or(0);
+    pub fn new(
+        node: &Node<Svc>,
+        ns: &str,
+        stage: StageId,
+        heartbeat_period: Duration,
+    ) -> Result<Self, IpcError> {
+        let restarts = std::env::var(RESTARTS_ENV)
+            .ok()
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(0);
         Ok(Self {
             stage,
             pid: std::process::id(),
@@ -69,7 +77,10 @@ impl StageRuntime {
     /// heartbeat period from the stage's main loop: a loop that stops calling it is a hung stage.
     pub fn tick(&mut self) {
         let now = Instant::now();
-        if self.last_beat.is_none_or(|t| now.duration_since(t) >= self.heartbeat_period) {
+        if self
+            .last_beat
+            .is_none_or(|t| now.duration_since(t) >= self.heartbeat_period)
+        {
             self.last_beat = Some(now);
             self.beat_sequence += 1;
             let hb = Heartbeat {
@@ -101,7 +112,13 @@ impl StageRuntime {
         let usage = nix::sys::resource::getrusage(nix::sys::resource::UsageWho::RUSAGE_SELF).ok();
         let tv = |t: nix::sys::time::TimeVal| t.tv_sec() as f64 + t.tv_usec() as f64 * 1e-6;
         let rate = (self.samples_in - self.samples_in_at_last_stats) as f64 / elapsed.as_secs_f64().max(1e-9);
-        let pct = |q: f64| if self.latency_us.is_empty() { 0.0 } else { self.latency_us.value_at_quantile(q) as f64 };
+        let pct = |q: f64| {
+            if self.latency_us.is_empty() {
+                0.0
+            } else {
+                self.latency_us.value_at_quantile(q) as f64
+            }
+        };
         StageStats {
             format_version: FORMAT_VERSION,
             stage: self.stage as u32,
@@ -111,7 +128,11 @@ impl StageRuntime {
             loop_rate_hz: rate,
             latency_p50_us: pct(0.5),
             latency_p99_us: pct(0.99),
-            latency_max_us: if self.latency_us.is_empty() { 0.0 } else { self.latency_us.max() as f64 },
+            latency_max_us: if self.latency_us.is_empty() {
+                0.0
+            } else {
+                self.latency_us.max() as f64
+            },
             samples_in: self.samples_in,
             samples_out: self.samples_out,
             samples_dropped: self.samples_dropped,
@@ -155,7 +176,10 @@ impl StageRuntime {
 
 /// Resident set size from /proc/self/statm (pages -> bytes); 0 when unreadable.
 pub fn resident_bytes() -> u64 {
-    let page = nix::unistd::sysconf(nix::unistd::SysconfVar::PAGE_SIZE).ok().flatten().unwrap_or(4096) as u64;
+    let page = nix::unistd::sysconf(nix::unistd::SysconfVar::PAGE_SIZE)
+        .ok()
+        .flatten()
+        .unwrap_or(4096) as u64;
     std::fs::read_to_string("/proc/self/statm")
         .ok()
         .and_then(|s| s.split_whitespace().nth(1).and_then(|v| v.parse::<u64>().ok()))

@@ -1,1 +1,5 @@
-//! The pepper supervisor and command-line tool.
+//! The supervisor: starts the process graph, watches every stage, restarts the ones that die
+//! or stop beating, and stops everything cleanly.
+
+pub mod child;
+pub mod supervise;

@@ -65,7 +65,9 @@ fn run(config: &pepper_config::Config) -> anyhow::Result<()> {
                 loan.send()?;
                 runtime.count_in();
                 runtime.count_out();
-                runtime.record_latency_ns(pepper_shared_types::time::monotonic_ns().saturating_sub(meta.capture_time_ns));
+                runtime.record_latency_ns(
+                    pepper_shared_types::time::monotonic_ns().saturating_sub(meta.capture_time_ns),
+                );
                 sequence += 1;
             }
             Err(CaptureError::EndOfStream) => {

@@ -42,7 +42,11 @@ impl FrameChecker {
     }
 
     /// Checks one frame received at `receive_time_ns`.
-    pub fn check(&mut self, view: Result<FrameView<'_>, RejectReason>, receive_time_ns: u64) -> Result<(), FrameProblem> {
+    pub fn check(
+        &mut self,
+        view: Result<FrameView<'_>, RejectReason>,
+        receive_time_ns: u64,
+    ) -> Result<(), FrameProblem> {
         let result = self.check_inner(view, receive_time_ns);
         match result {
             Ok(()) => self.frames_ok += 1,
@@ -51,23 +55,38 @@ impl FrameChecker {
         result
     }
 
-    fn check_inner(&mut self, view: Result<FrameView<'_>, RejectReason>, receive_time_ns: u64) -> Result<(), FrameProblem> {
+    fn check_inner(
+        &mut self,
+        view: Result<FrameView<'_>, RejectReason>,
+        receive_time_ns: u64,
+    ) -> Result<(), FrameProblem> {
         let view = view.map_err(FrameProblem::Rejected)?;
         let h = view.header;
         if let Some(prev) = self.last_sequence {
             if h.sequence <= prev {
                 self.last_sequence = Some(h.sequence);
-                return Err(FrameProblem::SequenceRegressed { previous: prev, got: h.sequence });
+                return Err(FrameProblem::SequenceRegressed {
+                    previous: prev,
+                    got: h.sequence,
+                });
             }
             self.frames_missed += h.sequence - prev - 1;
         }
         self.last_sequence = Some(h.sequence);
-        let _ = self.handoff_us.record((receive_time_ns.saturating_sub(h.publish_time_ns) / 1000).clamp(1, 60_000_000));
+        let _ = self
+            .handoff_us
+            .record((receive_time_ns.saturating_sub(h.publish_time_ns) / 1000).clamp(1, 60_000_000));
         if self.verify_synthetic_pattern {
             let (w, hgt) = (h.color_width, h.color_height);
             // A sparse grid plus the square's corner: enough to catch torn or stale frames.
             let (sx, sy) = SyntheticSource::square_origin(w, hgt, h.sequence);
-            let probes = [(0, 0), (w - 1, hgt - 1), (w / 2, hgt / 3), (sx, sy), (sx + 1, sy + 1)];
+            let probes = [
+                (0, 0),
+                (w - 1, hgt - 1),
+                (w / 2, hgt / 3),
+                (sx, sy),
+                (sx + 1, sy + 1),
+            ];
             for (x, y) in probes {
                 let i = (y as usize * w as usize + x as usize) * 3;
                 let want = SyntheticSource::color_at(w, hgt, h.sequence, x, y);
@@ -101,7 +120,12 @@ mod tests {
     use pepper_config::CameraConfig;
 
     fn frame(seq_skip: u64) -> (pepper_shared_types::FrameHeader, Vec<u8>) {
-        let cam = CameraConfig { width: 64 + 16, height: 64 + 16, fps: 90, ..Default::default() };
+        let cam = CameraConfig {
+            width: 64 + 16,
+            height: 64 + 16,
+            fps: 90,
+            ..Default::default()
+        };
         let mut s = SyntheticSource::new(&cam);
         let p = s.profile();
         let mut buf = vec![0u8; p.payload_bytes()];
@@ -133,12 +157,21 @@ mod tests {
         let mut c = FrameChecker::new(true);
         let (h, mut b) = frame(2);
         b[0] ^= 0xff;
-        assert!(matches!(c.check(FrameView::new(&h, &b), 0), Err(FrameProblem::PatternMismatch { .. })));
+        assert!(matches!(
+            c.check(FrameView::new(&h, &b), 0),
+            Err(FrameProblem::PatternMismatch { .. })
+        ));
         b[0] ^= 0xff;
-        assert_eq!(c.check(FrameView::new(&h, &b), 0), Err(FrameProblem::SequenceRegressed { previous: 2, got: 2 }));
+        assert_eq!(
+            c.check(FrameView::new(&h, &b), 0),
+            Err(FrameProblem::SequenceRegressed { previous: 2, got: 2 })
+        );
         let mut bad = h;
         bad.color_width = 0;
-        assert_eq!(c.check(FrameView::new(&bad, &b), 0), Err(FrameProblem::Rejected(RejectReason::BadDimensions)));
+        assert_eq!(
+            c.check(FrameView::new(&bad, &b), 0),
+            Err(FrameProblem::Rejected(RejectReason::BadDimensions))
+        );
         assert_eq!(c.frames_bad, 3);
     }
 }

@@ -43,7 +43,9 @@ fn run(config: &pepper_config::Config) -> anyhow::Result<()> {
             runtime.count_in();
             let view = FrameView::new(sample.user_header(), sample.payload());
             match checker.check(view, received) {
-                Ok(()) => runtime.record_latency_ns(received.saturating_sub(sample.user_header().publish_time_ns)),
+                Ok(()) => {
+                    runtime.record_latency_ns(received.saturating_sub(sample.user_header().publish_time_ns))
+                }
                 Err(problem) => {
                     if let pepper_probe::FrameProblem::Rejected(r) = problem {
                         runtime.reject("frame", r);
@@ -72,6 +74,10 @@ fn run(config: &pepper_config::Config) -> anyhow::Result<()> {
             checker.reset_latency();
         }
     }
-    log::info!("termination requested: {} frames ok, {} bad", checker.frames_ok, checker.frames_bad);
+    log::info!(
+        "termination requested: {} frames ok, {} bad",
+        checker.frames_ok,
+        checker.frames_bad
+    );
     Ok(())
 }

@@ -1,0 +1,98 @@
+//! `pepper`: the harvester's supervisor and command-line tool.
+
+use clap::{Parser, Subcommand};
+use pepper_config::DEFAULT_CONFIG_PATH;
+use pepper_supervisor::supervise::{run, RunOptions};
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::Duration;
+
+#[derive(Parser)]
+#[command(
+    name = "pepper",
+    version,
+    about = "Green-pepper harvesting robot: supervisor and tools"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Start the process graph from a config and supervise it (Ctrl-C stops it cleanly).
+    Run {
+        #[arg(long, default_value = DEFAULT_CONFIG_PATH)]
+        config: PathBuf,
+        /// Stop after this many seconds (default: run until stopped).
+        #[arg(long)]
+        duration_s: Option<f64>,
+    },
+    /// Configuration tools.
+    Config {
+        #[command(subcommand)]
+        command: ConfigCommand,
+    },
+}
+
+#[derive(Subcommand)]
+enum ConfigCommand {
+    /// Validate a config file and print the effective configuration.
+    Check { file: PathBuf },
+}
+
+fn main() -> ExitCode {
+    pepper_shared_types::stage::init_stage_logging();
+    let cli = Cli::parse();
+    match cli.command {
+        Command::Config {
+            command: ConfigCommand::Check { file },
+        } => match pepper_config::load(&file) {
+            Ok(c) => {
+                print!("{}", c.to_toml());
+                ExitCode::SUCCESS
+            }
+            Err(e) => {
+                eprintln!("{e}");
+                ExitCode::from(2)
+            }
+        },
+        Command::Run { config, duration_s } => {
+            let cfg = match pepper_config::load(&config) {
+                Ok(c) => c,
+                Err(e) => {
+                    eprintln!("{e}");
+                    return ExitCode::from(2);
+                }
+            };
+            let duration = match duration_s {
+                Some(s) if s.is_finite() && s > 0.0 => Some(Duration::from_secs_f64(s)),
+                Some(s) => {
+                    eprintln!("--duration-s must be a positive number of seconds; got {s}");
+                    return ExitCode::from(2);
+                }
+                None => None,
+            };
+            match run(
+                &cfg,
+                &RunOptions {
+                    config_path: config,
+                    duration,
+                },
+            ) {
+                Ok(summary) => {
+                    for (stage, n) in &summary.restarts {
+                        if *n > 0 {
+                            log::info!("{stage} was restarted {n} time(s)");
+                        }
+                    }
+                    ExitCode::SUCCESS
+                }
+                Err(e) => {
+                    log::error!("{e}");
+                    ExitCode::FAILURE
+                }
+            }
+        }
+    }
+}
