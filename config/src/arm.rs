@@ -69,7 +69,9 @@ impl ArmConfig {
         v.finite("arm.workspace_min_mm", &self.workspace_min_mm);
         v.finite("arm.workspace_max_mm", &self.workspace_max_mm);
         for i in 0..3 {
-            if !(self.workspace_min_mm[i] < self.workspace_max_mm[i]) {
+            if self.workspace_min_mm[i].partial_cmp(&self.workspace_max_mm[i])
+                != Some(std::cmp::Ordering::Less)
+            {
                 v.fail(
                     "arm.workspace_max_mm",
                     &format!("each axis must exceed arm.workspace_min_mm (axis {i})"),

@@ -33,7 +33,7 @@ impl Default for InferenceConfig {
 impl InferenceConfig {
     pub(crate) fn validate(&self, v: &mut Validator) {
         v.range_u32("inference.input_size_px", self.input_size_px, 32, 2048);
-        if self.input_size_px % 32 != 0 {
+        if !self.input_size_px.is_multiple_of(32) {
             v.fail(
                 "inference.input_size_px",
                 &format!(

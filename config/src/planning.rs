@@ -53,7 +53,8 @@ impl PlanningConfig {
             for j in 0..3 {
                 let dot: f64 = (0..3).map(|k| t[4 * k + i] * t[4 * k + j]).sum();
                 let expect = if i == j { 1.0 } else { 0.0 };
-                if !((dot - expect).abs() <= 1e-6) {
+                // NaN fails this comparison too.
+                if (dot - expect).abs().partial_cmp(&1e-6) != Some(std::cmp::Ordering::Less) {
                     v.fail("planning.tool_T_camera", "rotation part must be orthonormal");
                     return;
                 }

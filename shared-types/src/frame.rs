@@ -262,7 +262,8 @@ mod tests {
     #[test]
     fn hostile_headers_are_rejected_with_reasons() {
         let n = DEFAULT_FRAME_PAYLOAD_BYTES;
-        let cases: Vec<(Box<dyn Fn(&mut FrameHeader)>, usize, RejectReason)> = vec![
+        type Mutation = Box<dyn Fn(&mut FrameHeader)>;
+        let cases: Vec<(Mutation, usize, RejectReason)> = vec![
             (
                 Box::new(|h| h.format_version = 99),
                 n,

@@ -627,8 +627,10 @@ mod tests {
 
     #[test]
     fn hostile_detection_lists_are_rejected() {
-        let mut l = DetectionList::default();
-        l.count = 1_000_000;
+        let l = DetectionList {
+            count: 1_000_000,
+            ..Default::default()
+        };
         assert_eq!(l.validate(), Err(RejectReason::CountOverCapacity));
         assert_eq!(
             l.as_slice().len(),
@@ -652,8 +654,10 @@ mod tests {
         l.push(det(1.0, 1.0, 1e9, 2.0, 0.5));
         assert_eq!(l.validate(), Err(RejectReason::BadBox));
 
-        let mut l = DetectionList::default();
-        l.format_version = 0;
+        let l = DetectionList {
+            format_version: 0,
+            ..Default::default()
+        };
         assert_eq!(l.validate(), Err(RejectReason::WrongFormatVersion));
     }
 

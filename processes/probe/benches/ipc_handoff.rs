@@ -41,7 +41,13 @@ fn main() {
     println!("\nFrame hand-off latency between two processes (send -> receive), microseconds");
     println!("{:<22} {:>10} {:>10} {:>10}", "transport", "p50", "p99", "max");
     for (name, h) in &rows {
-        println!("{:<22} {:>10.1} {:>10.1} {:>10.1}", name, q(h, 0.5), q(h, 0.99), h.max() as f64 / 1000.0);
+        println!(
+            "{:<22} {:>10.1} {:>10.1} {:>10.1}",
+            name,
+            q(h, 0.5),
+            q(h, 0.99),
+            h.max() as f64 / 1000.0
+        );
     }
     let (iox_big, iox_small, uds_big) = (&rows[0].1, &rows[1].1, &rows[2].1);
     println!(

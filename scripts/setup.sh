@@ -1,0 +1,64 @@
+#!/usr/bin/env bash
+# Installs what the harvester needs beyond the Rust toolchain, idempotently, into the project:
+#   .local/onnxruntime/   ONNX Runtime 1.31.1 (from the PyPI wheel; ort loads it at run time)
+#   .local/venv/          Python tools for tests and evaluation (never on the runtime path)
+# Only PyPI and Debian's apt are used; nothing is downloaded from anywhere else.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+ROOT=$(pwd)
+LOCAL="$ROOT/.local"
+mkdir -p "$LOCAL"
+
+say() { echo "[setup] $*" >&2; }
+
+need() { command -v "$1" >/dev/null 2>&1; }
+
+if ! need cargo; then
+  say "cargo not found: install the Rust toolchain (https://rustup.rs) first"; exit 1
+fi
+if ! need python3; then
+  say "python3 not found: installing Debian's python3 (needs root)"
+  apt-get update -qq && apt-get install -y -qq python3 python3-pip python3-venv
+fi
+
+# --- ONNX Runtime for the inference stage -------------------------------------------------
+ORT_VERSION=1.31.1
+ORT_DIR="$LOCAL/onnxruntime"
+ORT_LIB="$ORT_DIR/libonnxruntime.so.$ORT_VERSION"
+if [ ! -f "$ORT_LIB" ]; then
+  say "fetching ONNX Runtime $ORT_VERSION from PyPI (onnxruntime wheel, ~24 MB)"
+  tmp=$(mktemp -d)
+  python3 -m pip download -q --no-deps --only-binary=:all: "onnxruntime==$ORT_VERSION" -d "$tmp"
+  mkdir -p "$ORT_DIR"
+  python3 - "$tmp" "$ORT_DIR" <<'PY'
+import glob, sys, zipfile, os
+src, dst = sys.argv[1], sys.argv[2]
+whl = glob.glob(os.path.join(src, "onnxruntime-*.whl"))[0]
+with zipfile.ZipFile(whl) as z:
+    for n in z.namelist():
+        if n.startswith("onnxruntime/capi/libonnxruntime.so"):
+            with z.open(n) as f, open(os.path.join(dst, os.path.basename(n)), "wb") as o:
+                o.write(f.read())
+PY
+  rm -rf "$tmp"
+  [ -f "$ORT_LIB" ] || { say "the wheel did not contain libonnxruntime.so.$ORT_VERSION"; exit 1; }
+fi
+say "ONNX Runtime: $ORT_LIB"
+
+# --- Python tools (py-motmetrics, fairino-fws' fake controller) ------------------------------
+REQ="$ROOT/tools/requirements-ci.txt"
+VENV="$LOCAL/venv"
+if [ -f "$REQ" ]; then
+  if [ ! -x "$VENV/bin/python" ]; then
+    say "creating $VENV"
+    python3 -m venv "$VENV" 2>/dev/null || { apt-get install -y -qq python3-venv && python3 -m venv "$VENV"; }
+  fi
+  stamp="$VENV/.requirements.sha"
+  want=$(sha256sum "$REQ" | cut -d' ' -f1)
+  if [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; then
+    say "installing Python tools from $REQ"
+    "$VENV/bin/python" -m pip install -q --disable-pip-version-check -r "$REQ"
+    echo "$want" > "$stamp"
+  fi
+fi
+say "done"
