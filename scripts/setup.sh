@@ -21,6 +21,12 @@ if ! need python3; then
   apt-get update -qq && apt-get install -y -qq python3 python3-pip python3-venv
 fi
 
+# systemd-analyze checks the deployment unit in the tests.
+if ! need systemd-analyze; then
+  say "installing Debian's systemd (for systemd-analyze verify)"
+  apt-get update -qq && apt-get install -y -qq systemd
+fi
+
 # --- ONNX Runtime for the inference stage -------------------------------------------------
 ORT_VERSION=1.31.1
 ORT_DIR="$LOCAL/onnxruntime"

@@ -15,5 +15,7 @@ echo "[test] cargo clippy"
 cargo clippy --workspace --all-targets -- -D warnings
 echo "[test] building binaries (the integration tests spawn them)"
 cargo build --workspace --bins
+echo "[test] systemd unit"
+bash deploy/systemd/verify.sh "$CARGO_TARGET_DIR/debug/pepper"
 echo "[test] cargo test"
 cargo test --workspace

@@ -63,3 +63,8 @@ pub fn validate_transform(t: &Transform4) -> Result<(), RejectReason> {
     }
     Ok(())
 }
+
+/// An all-zero value of a plain-old-data message (for filling fixed arrays).
+pub fn bytemuck_zeroed<T: bytemuck::Zeroable>() -> T {
+    T::zeroed()
+}

@@ -415,18 +415,12 @@ pub struct PickResult {
 impl PickResult {
     /// Stores a reason, truncated at a character boundary.
     pub fn set_reason(&mut self, text: &str) {
-        self.reason = [0; REASON_LEN];
-        let mut end = text.len().min(REASON_LEN);
-        while !text.is_char_boundary(end) {
-            end -= 1;
-        }
-        self.reason[..end].copy_from_slice(&text.as_bytes()[..end]);
+        write_text(&mut self.reason, text);
     }
 
     /// The reason text; lossy on invalid UTF-8.
     pub fn reason_text(&self) -> String {
-        let end = self.reason.iter().position(|b| *b == 0).unwrap_or(REASON_LEN);
-        String::from_utf8_lossy(&self.reason[..end]).into_owned()
+        read_text(&self.reason)
     }
 
     pub fn validate(&self) -> Result<(), RejectReason> {
@@ -593,6 +587,116 @@ impl StageStats {
         }
         Ok(())
     }
+}
+
+/// Most stages one supervisor status can describe.
+pub const MAX_SUPERVISED_STAGES: usize = 8;
+/// Longest exit reason carried in a status.
+pub const EXIT_REASON_LEN: usize = 80;
+
+/// What the supervisor knows about one stage.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u32)]
+pub enum StageState {
+    /// Started, no heartbeat yet.
+    Starting = 0,
+    /// Beating.
+    Healthy = 1,
+    /// Died or hung; waiting out the restart backoff.
+    Restarting = 2,
+    /// Stopped by the supervisor.
+    Stopped = 3,
+}
+
+impl StageState {
+    pub fn from_u32(v: u32) -> Option<Self> {
+        use StageState::*;
+        [Starting, Healthy, Restarting, Stopped]
+            .into_iter()
+            .find(|s| *s as u32 == v)
+    }
+    pub fn name(self) -> &'static str {
+        match self {
+            StageState::Starting => "starting",
+            StageState::Healthy => "healthy",
+            StageState::Restarting => "restarting",
+            StageState::Stopped => "stopped",
+        }
+    }
+}
+
+/// One row of the supervisor status.
+#[derive(Debug, Clone, Copy, PartialEq, Pod, Zeroable, ZeroCopySend)]
+#[repr(C)]
+pub struct StageStatus {
+    /// A [`StageId`] value.
+    pub stage: u32,
+    /// A [`StageState`] value.
+    pub state: u32,
+    pub pid: u32,
+    pub restarts: u32,
+    /// How the last process of this stage ended (UTF-8, NUL-padded).
+    pub last_exit: [u8; EXIT_REASON_LEN],
+}
+
+/// Published by the supervisor twice a second: what `pepper status` shows.
+#[derive(Debug, Clone, Copy, PartialEq, Pod, Zeroable, ZeroCopySend)]
+#[repr(C)]
+pub struct SupervisorStatus {
+    pub format_version: u32,
+    pub count: u32,
+    pub supervisor_pid: u32,
+    /// 1 when every stage is healthy.
+    pub all_healthy: u32,
+    pub time_ns: u64,
+    pub uptime_ns: u64,
+    pub stages: [StageStatus; MAX_SUPERVISED_STAGES],
+}
+
+impl StageStatus {
+    pub fn set_last_exit(&mut self, text: &str) {
+        write_text(&mut self.last_exit, text);
+    }
+    pub fn last_exit_text(&self) -> String {
+        read_text(&self.last_exit)
+    }
+}
+
+impl SupervisorStatus {
+    pub fn as_slice(&self) -> &[StageStatus] {
+        &self.stages[..(self.count as usize).min(MAX_SUPERVISED_STAGES)]
+    }
+
+    pub fn validate(&self) -> Result<(), RejectReason> {
+        if self.format_version != FORMAT_VERSION {
+            return Err(RejectReason::WrongFormatVersion);
+        }
+        if self.count as usize > MAX_SUPERVISED_STAGES {
+            return Err(RejectReason::CountOverCapacity);
+        }
+        for s in self.as_slice() {
+            if StageId::from_u32(s.stage).is_none() || StageState::from_u32(s.state).is_none() {
+                return Err(RejectReason::UnknownEnumValue);
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Writes UTF-8 text into a NUL-padded buffer, truncated at a character boundary.
+pub fn write_text(buf: &mut [u8], text: &str) {
+    buf.fill(0);
+    let mut end = text.len().min(buf.len());
+    while !text.is_char_boundary(end) {
+        end -= 1;
+    }
+    buf[..end].copy_from_slice(&text.as_bytes()[..end]);
+}
+
+/// Reads NUL-padded UTF-8 text; invalid bytes become U+FFFD.
+pub fn read_text(buf: &[u8]) -> String {
+    let end = buf.iter().position(|b| *b == 0).unwrap_or(buf.len());
+    String::from_utf8_lossy(&buf[..end]).into_owned()
 }
 
 #[cfg(test)]

@@ -43,6 +43,11 @@ pub fn stats(ns: &str, stage: StageId) -> String {
     format!("pepper/{ns}/stats/{}", stage.name())
 }
 
+/// The supervisor's status (stage states, pids, restarts), twice a second.
+pub fn supervisor_status(ns: &str) -> String {
+    format!("pepper/{ns}/supervisor/status")
+}
+
 /// Namespaces become part of service names and file names: keep them to a safe alphabet.
 pub fn validate_namespace(ns: &str) -> Result<(), String> {
     if ns.is_empty() || ns.len() > 32 {

@@ -47,6 +47,9 @@ impl StageChild {
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())
             .process_group(0);
+        for var in crate::systemd::SYSTEMD_ENV {
+            cmd.env_remove(var);
+        }
         // SAFETY: pre_exec runs in the forked child before exec; prctl is async-signal-safe.
         unsafe {
             cmd.pre_exec(|| {

@@ -2,4 +2,6 @@
 //! or stop beating, and stops everything cleanly.
 
 pub mod child;
+pub mod observe;
 pub mod supervise;
+pub mod systemd;

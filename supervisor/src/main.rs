@@ -28,6 +28,20 @@ enum Command {
         #[arg(long)]
         duration_s: Option<f64>,
     },
+    /// Show the running supervisor's stages: pid, state, restarts, last exit reason.
+    Status {
+        #[arg(long, default_value = DEFAULT_CONFIG_PATH)]
+        config: PathBuf,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Every stage's statistics, live (or once with --json).
+    Top {
+        #[arg(long, default_value = DEFAULT_CONFIG_PATH)]
+        config: PathBuf,
+        #[arg(long)]
+        json: bool,
+    },
     /// Configuration tools.
     Config {
         #[command(subcommand)]
@@ -39,6 +53,16 @@ enum Command {
 enum ConfigCommand {
     /// Validate a config file and print the effective configuration.
     Check { file: PathBuf },
+}
+
+fn load_config(path: &std::path::Path) -> Option<pepper_config::Config> {
+    match pepper_config::load(path) {
+        Ok(c) => Some(c),
+        Err(e) => {
+            eprintln!("{e}");
+            None
+        }
+    }
 }
 
 fn main() -> ExitCode {
@@ -57,6 +81,37 @@ fn main() -> ExitCode {
                 ExitCode::from(2)
             }
         },
+        Command::Status { config, json } => {
+            let Some(cfg) = load_config(&config) else {
+                return ExitCode::from(2);
+            };
+            match pepper_supervisor::observe::read_status(&cfg, Duration::from_secs(3)) {
+                Ok(Some(s)) => {
+                    pepper_supervisor::observe::print_status(&s, json);
+                    ExitCode::SUCCESS
+                }
+                Ok(None) => {
+                    eprintln!("no supervisor is running for namespace {:?}", cfg.ipc.namespace);
+                    ExitCode::FAILURE
+                }
+                Err(e) => {
+                    eprintln!("{e:#}");
+                    ExitCode::FAILURE
+                }
+            }
+        }
+        Command::Top { config, json } => {
+            let Some(cfg) = load_config(&config) else {
+                return ExitCode::from(2);
+            };
+            match pepper_supervisor::observe::top(&cfg, json) {
+                Ok(()) => ExitCode::SUCCESS,
+                Err(e) => {
+                    eprintln!("{e:#}");
+                    ExitCode::FAILURE
+                }
+            }
+        }
         Command::Run { config, duration_s } => {
             let cfg = match pepper_config::load(&config) {
                 Ok(c) => c,

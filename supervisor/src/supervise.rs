@@ -1,15 +1,21 @@
 //! `pepper run`: the supervision loop.
 
 use crate::child::{describe_exit, stage_binary, StageChild};
+use crate::systemd::SystemdNotifier;
 use pepper_config::Config;
-use pepper_shared_types::ipc::{cleanup_dead_nodes, create_named_node, MessageSubscriber};
-use pepper_shared_types::{Heartbeat, StageId};
+use pepper_shared_types::ipc::{cleanup_dead_nodes, create_named_node, MessagePublisher, MessageSubscriber};
+use pepper_shared_types::time::monotonic_ns;
+use pepper_shared_types::{
+    Heartbeat, StageId, StageState, StageStatus, SupervisorStatus, FORMAT_VERSION, MAX_SUPERVISED_STAGES,
+};
 use std::collections::VecDeque;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 /// How long the loop sleeps between checks: bounds how fast a death is noticed.
 const POLL: Duration = Duration::from_millis(10);
+/// How often the supervisor publishes its status.
+const STATUS_PERIOD: Duration = Duration::from_millis(500);
 
 #[derive(Debug, thiserror::Error)]
 pub enum SupervisorError {
@@ -104,6 +110,7 @@ impl RestartWindow {
 
 struct Slot {
     name: String,
+    stage: StageId,
     binary: PathBuf,
     args: Vec<String>,
     child: Option<StageChild>,
@@ -140,6 +147,7 @@ pub fn run(config: &Config, opts: &RunOptions) -> Result<RunSummary, SupervisorE
         let binary = stage_binary(name).map_err(SupervisorError::Setup)?;
         slots.push(Slot {
             name: name.clone(),
+            stage,
             binary,
             args: vec!["--config".into(), config_arg.clone()],
             child: None,
@@ -159,7 +167,16 @@ pub fn run(config: &Config, opts: &RunOptions) -> Result<RunSummary, SupervisorE
     let deadline = Duration::from_millis(sup.heartbeat_deadline_ms);
     let startup = Duration::from_millis(sup.startup_timeout_ms);
     let grace = Duration::from_millis(sup.stop_grace_ms);
+    if slots.len() > MAX_SUPERVISED_STAGES {
+        return Err(SupervisorError::Setup(format!(
+            "at most {MAX_SUPERVISED_STAGES} stages can be supervised"
+        )));
+    }
+    let status_pub =
+        MessagePublisher::<SupervisorStatus>::new(&node, &pepper_shared_types::supervisor_status(&ns))?;
+    let mut systemd = SystemdNotifier::from_env();
     let began = Instant::now();
+    let mut last_status = began - STATUS_PERIOD;
     let mut all_healthy_logged = false;
     let outcome = loop {
         if node.wait(POLL).is_err() {
@@ -188,9 +205,21 @@ pub fn run(config: &Config, opts: &RunOptions) -> Result<RunSummary, SupervisorE
                 slots.len(),
                 began.elapsed().as_secs_f64()
             );
+            systemd.ready();
         }
         all_healthy_logged = healthy;
+        // The loop running is the supervisor being healthy: stage failures are its job.
+        systemd.watchdog(now);
+        systemd.status(&summary_line(&slots));
+        if now.duration_since(last_status) >= STATUS_PERIOD {
+            last_status = now;
+            let status = status_message(&slots, began, healthy);
+            if let Err(e) = status_pub.publish(&status) {
+                log::warn!("status not published: {e}");
+            }
+        }
     };
+    systemd.stopping();
     for slot in slots.iter_mut().rev() {
         if let Some(mut child) = slot.child.take() {
             if let Some(status) = child.stop(grace) {
@@ -201,6 +230,54 @@ pub fn run(config: &Config, opts: &RunOptions) -> Result<RunSummary, SupervisorE
     }
     let _ = cleanup_dead_nodes();
     outcome.map(|()| summary)
+}
+
+fn slot_state(slot: &Slot) -> StageState {
+    match (&slot.child, slot.healthy) {
+        (Some(_), true) => StageState::Healthy,
+        (Some(_), false) => StageState::Starting,
+        (None, _) if slot.next_start.is_some() => StageState::Restarting,
+        (None, _) => StageState::Stopped,
+    }
+}
+
+/// One line for systemd's STATUS=: "6/6 healthy" or which stages are not.
+fn summary_line(slots: &[Slot]) -> String {
+    let healthy = slots.iter().filter(|s| s.healthy).count();
+    let mut line = format!("{healthy}/{} stages healthy", slots.len());
+    let others: Vec<String> = slots
+        .iter()
+        .filter(|s| !s.healthy)
+        .map(|s| format!("{} {}", s.name, slot_state(s).name()))
+        .collect();
+    if !others.is_empty() {
+        line.push_str(": ");
+        line.push_str(&others.join(", "));
+    }
+    line
+}
+
+fn status_message(slots: &[Slot], began: Instant, all_healthy: bool) -> SupervisorStatus {
+    let mut msg = SupervisorStatus {
+        format_version: FORMAT_VERSION,
+        count: slots.len() as u32,
+        supervisor_pid: std::process::id(),
+        all_healthy: all_healthy as u32,
+        time_ns: monotonic_ns(),
+        uptime_ns: began.elapsed().as_nanos() as u64,
+        stages: [pepper_shared_types::bytemuck_zeroed(); MAX_SUPERVISED_STAGES],
+    };
+    for (row, slot) in msg.stages.iter_mut().zip(slots) {
+        *row = StageStatus {
+            stage: slot.stage as u32,
+            state: slot_state(slot) as u32,
+            pid: slot.child.as_ref().map(|c| c.pid()).unwrap_or(0),
+            restarts: slot.restarts,
+            last_exit: [0; pepper_shared_types::EXIT_REASON_LEN],
+        };
+        row.set_last_exit(&slot.last_exit);
+    }
+    msg
 }
 
 fn supervise_slot(

@@ -65,8 +65,14 @@ pub struct Spawned {
 
 impl Spawned {
     pub fn new(program: &Path, args: &[&str], cwd: &Path) -> Self {
+        Self::with_env(program, args, cwd, &[])
+    }
+
+    /// Like [`Spawned::new`] with extra environment variables.
+    pub fn with_env(program: &Path, args: &[&str], cwd: &Path, env: &[(&str, &str)]) -> Self {
         let mut child = Command::new(program)
             .args(args)
+            .envs(env.iter().copied())
             .current_dir(cwd)
             .stdin(Stdio::null())
             .stdout(Stdio::piped())
@@ -189,4 +195,9 @@ pub fn pids_with_cmdline(needle: &str) -> Vec<i32> {
         }
     }
     out
+}
+
+/// The pid in a supervisor line like `started capture (pid 1234)`.
+pub fn started_pid(line: &str) -> Option<i32> {
+    line.split("(pid ").nth(1)?.trim_end_matches(')').parse().ok()
 }

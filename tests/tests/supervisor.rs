@@ -1,0 +1,153 @@
+//! The supervisor's observable behaviour: systemd notifications on a NOTIFY_SOCKET this test
+//! creates, and `pepper status` reflecting restarts.
+
+use nix::sys::signal::Signal;
+use pepper_integration_tests::*;
+use std::os::unix::net::UnixDatagram;
+use std::time::{Duration, Instant};
+
+fn config(ns: &str) -> String {
+    format!(
+        r#"
+[ipc]
+namespace = "{ns}"
+[camera]
+backend = "synthetic"
+width = 160
+height = 120
+fps = 30
+[supervisor]
+stages = ["capture", "probe"]
+heartbeat_deadline_ms = 3000
+"#
+    )
+}
+
+#[test]
+fn systemd_notify_ready_watchdog_status_stopping() {
+    let ns = unique_namespace("sdnotify");
+    let cfg = write_config("sdnotify", &config(&ns));
+    let sock_path = cfg.with_file_name("notify.sock");
+    let _ = std::fs::remove_file(&sock_path);
+    let sock = UnixDatagram::bind(&sock_path).expect("bind notify socket");
+    sock.set_read_timeout(Some(Duration::from_millis(200)))
+        .expect("timeout");
+    let cfg_s = cfg.display().to_string();
+    let sock_s = sock_path.display().to_string();
+    let mut run = Spawned::with_env(
+        &bin_dir().join("pepper"),
+        &["run", "--config", &cfg_s],
+        &repo_root(),
+        // 400 ms watchdog: the supervisor must ping every 200 ms.
+        &[("NOTIFY_SOCKET", &sock_s), ("WATCHDOG_USEC", "400000")],
+    );
+    let mut messages: Vec<String> = Vec::new();
+    let mut buf = [0u8; 4096];
+    let deadline = Instant::now() + GENEROUS;
+    // Collect until READY and a few watchdog pings after it.
+    loop {
+        assert!(
+            Instant::now() < deadline,
+            "no READY=1 and watchdog pings: {messages:?}"
+        );
+        if let Ok(n) = sock.recv(&mut buf) {
+            messages.push(String::from_utf8_lossy(&buf[..n]).trim().to_string());
+        }
+        let ready_at = messages.iter().position(|m| m == "READY=1");
+        if let Some(i) = ready_at {
+            if messages[i..].iter().filter(|m| *m == "WATCHDOG=1").count() >= 3 {
+                break;
+            }
+        }
+    }
+    let ready_at = messages.iter().position(|m| m == "READY=1").expect("READY=1");
+    assert!(
+        messages[..ready_at]
+            .iter()
+            .any(|m| m == "STATUS=0/2 stages healthy: capture starting, probe starting")
+            || messages[..ready_at]
+                .iter()
+                .any(|m| m.starts_with("STATUS=") && !m.contains("2/2")),
+        "a not-yet-healthy status precedes READY: {messages:?}"
+    );
+    assert!(
+        messages.iter().any(|m| m == "STATUS=2/2 stages healthy"),
+        "{messages:?}"
+    );
+    run.signal(Signal::SIGTERM);
+    assert!(run.wait_exit(GENEROUS).success());
+    let stop_deadline = Instant::now() + Duration::from_secs(10);
+    while Instant::now() < stop_deadline && !messages.iter().any(|m| m == "STOPPING=1") {
+        if let Ok(n) = sock.recv(&mut buf) {
+            messages.push(String::from_utf8_lossy(&buf[..n]).trim().to_string());
+        }
+    }
+    assert!(messages.iter().any(|m| m == "STOPPING=1"), "{messages:?}");
+    let _ = std::fs::remove_file(&sock_path);
+}
+
+fn status_json(cfg: &str) -> serde_json::Value {
+    let mut st = Spawned::new(
+        &bin_dir().join("pepper"),
+        &["status", "--json", "--config", cfg],
+        &repo_root(),
+    );
+    assert!(st.wait_exit(GENEROUS).success(), "pepper status failed");
+    st.drain(Duration::from_secs(5));
+    let line = st
+        .seen
+        .iter()
+        .find(|l| l.starts_with('{'))
+        .expect("json line")
+        .clone();
+    serde_json::from_str(&line).expect("valid json")
+}
+
+fn stage<'a>(v: &'a serde_json::Value, name: &str) -> &'a serde_json::Value {
+    v["stages"]
+        .as_array()
+        .expect("stages")
+        .iter()
+        .find(|s| s["stage"] == name)
+        .expect("stage row")
+}
+
+#[test]
+fn status_shows_pids_states_and_restarts() {
+    let ns = unique_namespace("status");
+    let cfg = write_config("status", &config(&ns));
+    let cfg_s = cfg.display().to_string();
+    let mut run = Spawned::new(
+        &bin_dir().join("pepper"),
+        &["run", "--config", &cfg_s],
+        &repo_root(),
+    );
+    let probe_line = run.wait_for("probe started", GENEROUS, |l| l.contains("started probe (pid"));
+    let probe_pid = started_pid(&probe_line).expect("pid");
+    run.wait_for("all healthy", GENEROUS, |l| l.contains("all 2 stages healthy"));
+    let v = status_json(&cfg_s);
+    assert_eq!(v["all_healthy"], true);
+    assert_eq!(stage(&v, "probe")["pid"], probe_pid);
+    assert_eq!(stage(&v, "probe")["state"], "healthy");
+    assert_eq!(stage(&v, "probe")["restarts"], 0);
+
+    nix::sys::signal::kill(nix::unistd::Pid::from_raw(probe_pid), Signal::SIGKILL).expect("kill");
+    run.wait_for("probe restarted", GENEROUS, |l| {
+        l.contains("started probe (pid") && started_pid(l) != Some(probe_pid)
+    });
+    run.wait_for("probe healthy again", GENEROUS, |l| l.contains("probe healthy"));
+    let deadline = Instant::now() + GENEROUS;
+    loop {
+        let v = status_json(&cfg_s);
+        let p = stage(&v, "probe");
+        if p["restarts"] == 1 && p["state"] == "healthy" {
+            assert_eq!(p["last_exit"], "killed by SIGKILL");
+            assert_ne!(p["pid"], probe_pid);
+            break;
+        }
+        assert!(Instant::now() < deadline, "status never showed the restart: {v}");
+        std::thread::sleep(Duration::from_millis(300));
+    }
+    run.signal(Signal::SIGTERM);
+    assert!(run.wait_exit(GENEROUS).success());
+}
