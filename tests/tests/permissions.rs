@@ -1,0 +1,57 @@
+//! Nobody but the service's user may read or publish on the pipeline's services: a process of a
+//! second user must not be able to open the frame service, publish a fake frame, or read it.
+//! iceoryx2 creates its shared memory owner-only unless its `dev_permissions` feature is on
+//! (it is off in this workspace). Needs root to switch user; skipped loudly otherwise.
+
+use nix::sys::signal::Signal;
+use pepper_integration_tests::*;
+use std::os::unix::fs::PermissionsExt;
+use std::os::unix::process::CommandExt;
+use std::process::{Command, Stdio};
+use std::time::Duration;
+
+const NOBODY: u32 = 65534;
+
+#[test]
+fn second_user_cannot_open_or_publish_on_pipeline_services() {
+    if !nix::unistd::geteuid().is_root() {
+        eprintln!("SKIPPED: switching to a second user needs root (CI runs as root)");
+        return;
+    }
+    let ns = unique_namespace("perm");
+    let toml = format!(
+        "[ipc]\nnamespace = \"{ns}\"\n[camera]\nbackend = \"synthetic\"\nwidth = 160\nheight = 120\n[supervisor]\nstages = [\"capture\", \"probe\"]\n"
+    );
+    let cfg = write_config("perm", &toml);
+    // The config itself must be readable by the intruder so that only the IPC layer stops it.
+    for p in [cfg.parent().expect("dir"), cfg.as_path()] {
+        let mut perm = std::fs::metadata(p).expect("meta").permissions();
+        perm.set_mode(if p.is_dir() { 0o755 } else { 0o644 });
+        std::fs::set_permissions(p, perm).expect("chmod");
+    }
+    let cfg_s = cfg.display().to_string();
+    let mut run = Spawned::new(&bin_dir().join("pepper"), &["run", "--config", &cfg_s], &repo_root());
+    run.wait_for("all healthy", GENEROUS, |l| l.contains("all 2 stages healthy"));
+
+    for intruder in ["pepper-capture", "pepper-probe"] {
+        let out = Command::new(bin_dir().join(intruder))
+            .args(["--config", &cfg_s])
+            .current_dir(std::env::temp_dir())
+            .uid(NOBODY)
+            .gid(NOBODY)
+            .stdin(Stdio::null())
+            .output()
+            .expect("run intruder");
+        let text = String::from_utf8_lossy(&out.stderr).to_string() + &String::from_utf8_lossy(&out.stdout);
+        assert!(!out.status.success(), "{intruder} as another user must fail, got {:?}: {text}", out.status);
+        assert!(!text.contains("streaming"), "{intruder} as another user must not publish: {text}");
+    }
+    // The real pipeline is unharmed: the probe keeps checking good frames.
+    let before = run.seen.iter().rev().find_map(|l| probe_counts(l)).map(|c| c.0).unwrap_or(0);
+    run.wait_for("frames still flowing", GENEROUS, |l| {
+        l.starts_with("[probe]") && probe_counts(l).is_some_and(|(ok, bad)| bad == 0 && ok > before + 10)
+    });
+    run.signal(Signal::SIGTERM);
+    assert!(run.wait_exit(GENEROUS).success());
+    run.drain(Duration::from_secs(2));
+}
