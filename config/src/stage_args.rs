@@ -12,6 +12,9 @@ pub struct StageArgs {
     /// Configuration file.
     #[arg(long, default_value = DEFAULT_CONFIG_PATH)]
     pub config: PathBuf,
+    /// Write a Chrome trace (tracing spans) of this process to FILE (open it in Perfetto).
+    #[arg(long, value_name = "FILE")]
+    pub trace: Option<PathBuf>,
 }
 
 impl StageArgs {

@@ -187,6 +187,31 @@ pub fn resident_bytes() -> u64 {
         .unwrap_or(0)
 }
 
+/// Keeps the Chrome trace writer alive; the trace file is complete when this is dropped.
+pub struct TraceGuard {
+    _guard: Option<tracing_chrome::FlushGuard>,
+}
+
+/// With `Some(path)`, records every `tracing` span of this process into a Chrome trace file
+/// (opens in Perfetto or chrome://tracing). With `None`, spans cost next to nothing.
+pub fn init_tracing(path: Option<&std::path::Path>) -> TraceGuard {
+    use tracing_subscriber::layer::SubscriberExt;
+    let Some(path) = path else {
+        return TraceGuard { _guard: None };
+    };
+    let (layer, guard) = tracing_chrome::ChromeLayerBuilder::new()
+        .file(path)
+        .include_args(true)
+        .build();
+    let subscriber = tracing_subscriber::registry().with(layer);
+    if tracing::subscriber::set_global_default(subscriber).is_err() {
+        log::warn!("a tracing subscriber was already installed; --trace ignored");
+        return TraceGuard { _guard: None };
+    }
+    log::info!("writing a Chrome trace to {}", path.display());
+    TraceGuard { _guard: Some(guard) }
+}
+
 /// Per-stage log lines: `LEVEL message`; the supervisor prefixes the stage name.
 pub fn init_stage_logging() {
     let _ = env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("info"))

@@ -30,7 +30,11 @@ fn second_user_cannot_open_or_publish_on_pipeline_services() {
         std::fs::set_permissions(p, perm).expect("chmod");
     }
     let cfg_s = cfg.display().to_string();
-    let mut run = Spawned::new(&bin_dir().join("pepper"), &["run", "--config", &cfg_s], &repo_root());
+    let mut run = Spawned::new(
+        &bin_dir().join("pepper"),
+        &["run", "--config", &cfg_s],
+        &repo_root(),
+    );
     run.wait_for("all healthy", GENEROUS, |l| l.contains("all 2 stages healthy"));
 
     for intruder in ["pepper-capture", "pepper-probe"] {
@@ -43,11 +47,24 @@ fn second_user_cannot_open_or_publish_on_pipeline_services() {
             .output()
             .expect("run intruder");
         let text = String::from_utf8_lossy(&out.stderr).to_string() + &String::from_utf8_lossy(&out.stdout);
-        assert!(!out.status.success(), "{intruder} as another user must fail, got {:?}: {text}", out.status);
-        assert!(!text.contains("streaming"), "{intruder} as another user must not publish: {text}");
+        assert!(
+            !out.status.success(),
+            "{intruder} as another user must fail, got {:?}: {text}",
+            out.status
+        );
+        assert!(
+            !text.contains("streaming"),
+            "{intruder} as another user must not publish: {text}"
+        );
     }
     // The real pipeline is unharmed: the probe keeps checking good frames.
-    let before = run.seen.iter().rev().find_map(|l| probe_counts(l)).map(|c| c.0).unwrap_or(0);
+    let before = run
+        .seen
+        .iter()
+        .rev()
+        .find_map(|l| probe_counts(l))
+        .map(|c| c.0)
+        .unwrap_or(0);
     run.wait_for("frames still flowing", GENEROUS, |l| {
         l.starts_with("[probe]") && probe_counts(l).is_some_and(|(ok, bad)| bad == 0 && ok > before + 10)
     });

@@ -21,6 +21,7 @@ fn main() {
     init_stage_logging();
     let cli = Cli::parse();
     let config = cli.stage.load_or_exit("capture");
+    let _trace = pepper_shared_types::stage::init_tracing(cli.stage.trace.as_deref());
     if let Err(e) = run(&config) {
         log::error!("{e:#}");
         std::process::exit(1);
@@ -56,13 +57,15 @@ fn run(config: &pepper_config::Config) -> anyhow::Result<()> {
             break;
         }
         runtime.tick();
+        let _frame = tracing::info_span!("frame", sequence).entered();
         let mut loan = publisher.loan()?;
         let payload = loan.payload_mut();
         let (color, depth) = payload.split_at_mut(profile.color_bytes());
-        match source.next_frame(color, depth) {
+        let next = tracing::info_span!("next_frame").in_scope(|| source.next_frame(color, depth));
+        match next {
             Ok(meta) => {
                 *loan.header_mut() = profile.header(sequence, &meta);
-                loan.send()?;
+                tracing::info_span!("send").in_scope(|| loan.send())?;
                 runtime.count_in();
                 runtime.count_out();
                 runtime.record_latency_ns(

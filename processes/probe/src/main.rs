@@ -20,6 +20,7 @@ fn main() {
     init_stage_logging();
     let cli = Cli::parse();
     let config = cli.stage.load_or_exit("probe");
+    let _trace = pepper_shared_types::stage::init_tracing(cli.stage.trace.as_deref());
     if let Err(e) = run(&config) {
         log::error!("{e:#}");
         std::process::exit(1);
@@ -40,6 +41,8 @@ fn run(config: &pepper_config::Config) -> anyhow::Result<()> {
         frames.wait(period)?;
         while let Some(sample) = frames.receive()? {
             let received = monotonic_ns();
+            let _check =
+                tracing::info_span!("check_frame", sequence = sample.user_header().sequence).entered();
             runtime.count_in();
             let view = FrameView::new(sample.user_header(), sample.payload());
             match checker.check(view, received) {
