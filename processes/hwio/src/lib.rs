@@ -1,1 +1,6 @@
 //! Hardware I/O stage: FR5 driver, STM32 link, pick cycle.
+
+pub mod http;
+pub mod rpc;
+pub mod state_stream;
+pub mod xmlrpc;
