@@ -20,9 +20,14 @@ pub struct ArmConfig {
     pub workspace_max_mm: [f64; 3],
     /// The initial (observation) pose: x, y, z mm, rx, ry, rz deg in the base frame.
     pub initial_pose: [f64; 6],
+    /// Tool orientation for picking and unloading: rx, ry, rz deg in the base frame (the
+    /// tool +Z axis is the approach axis; the default points it along base +Y, at the plants).
+    pub picking_orientation_deg: [f64; 3],
     /// Approach point P relative to the target, in the tool frame at the picking orientation
     /// (paper: Z -100 mm along the approach axis, Y -20 mm).
     pub approach_offset_mm: [f64; 3],
+    /// Longest a single move may take before the arm is stopped and the pick aborted.
+    pub motion_timeout_ms: u64,
     /// Basket centre in the base frame, mm.
     pub basket_center_mm: [f64; 3],
     /// The unload point is this far above the basket centre (paper: 15 cm).
@@ -40,11 +45,14 @@ impl Default for ArmConfig {
             rpc_port: 20003,
             state_port: 8083,
             call_timeout_ms: 2000,
-            stream_stale_ms: 200,
+            // The v3.8.5.1 stream pushes about 10 frames/s: 200 ms would flap on one late frame.
+            stream_stale_ms: 500,
             workspace_min_mm: [-300.0, 200.0, 50.0],
             workspace_max_mm: [700.0, 900.0, 900.0],
             initial_pose: [200.0, 300.0, 450.0, -90.0, 0.0, 0.0],
+            picking_orientation_deg: [-90.0, 0.0, 0.0],
             approach_offset_mm: [0.0, -20.0, -100.0],
+            motion_timeout_ms: 15_000,
             basket_center_mm: [-250.0, 0.0, 250.0],
             unload_height_above_basket_mm: 150.0,
             speed_percent: 50.0,
@@ -69,7 +77,7 @@ impl ArmConfig {
         v.finite("arm.workspace_min_mm", &self.workspace_min_mm);
         v.finite("arm.workspace_max_mm", &self.workspace_max_mm);
         for i in 0..3 {
-            if !(self.workspace_min_mm[i] < self.workspace_max_mm[i]) {
+            if self.workspace_min_mm[i] >= self.workspace_max_mm[i] || !self.workspace_max_mm[i].is_finite() {
                 v.fail(
                     "arm.workspace_max_mm",
                     &format!("each axis must exceed arm.workspace_min_mm (axis {i})"),
@@ -82,7 +90,9 @@ impl ArmConfig {
         if !inside {
             v.fail("arm.initial_pose", "position must lie inside the workspace box");
         }
+        v.finite("arm.picking_orientation_deg", &self.picking_orientation_deg);
         v.finite("arm.approach_offset_mm", &self.approach_offset_mm);
+        v.range_u64("arm.motion_timeout_ms", self.motion_timeout_ms, 100, 600_000);
         v.finite("arm.basket_center_mm", &self.basket_center_mm);
         v.range_f64(
             "arm.unload_height_above_basket_mm",

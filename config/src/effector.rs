@@ -14,6 +14,9 @@ pub struct EffectorConfig {
     pub max_width_mm: f64,
     /// A command without its reply within this time is a fault.
     pub reply_timeout_ms: u64,
+    /// An actuation (open, close, release) without its DONE within this time is a fault
+    /// (the 40 mm stroke takes about a second).
+    pub actuation_timeout_ms: u64,
     /// Heartbeat period of the link.
     pub heartbeat_ms: u64,
 }
@@ -26,6 +29,7 @@ impl Default for EffectorConfig {
             open_width_mm: 25.0,
             max_width_mm: 50.0,
             reply_timeout_ms: 3000,
+            actuation_timeout_ms: 4000,
             heartbeat_ms: 250,
         }
     }
@@ -45,6 +49,12 @@ impl EffectorConfig {
             self.max_width_mm.max(0.0),
         );
         v.range_u64("effector.reply_timeout_ms", self.reply_timeout_ms, 10, 60_000);
+        v.range_u64(
+            "effector.actuation_timeout_ms",
+            self.actuation_timeout_ms,
+            100,
+            60_000,
+        );
         v.range_u64("effector.heartbeat_ms", self.heartbeat_ms, 10, 10_000);
     }
 }

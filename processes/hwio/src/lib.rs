@@ -1,5 +1,7 @@
 //! Hardware I/O stage: FR5 driver, STM32 link, pick cycle.
 
+pub mod effector;
+pub mod fr5;
 pub mod http;
 pub mod rpc;
 pub mod state_stream;
