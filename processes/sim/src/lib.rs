@@ -1,1 +1,2 @@
 //! The simulated world: plants, D435i model, emulators.
+pub mod emulators;

@@ -1,0 +1,12 @@
+//! Wire-level emulators of the robot's hardware, for the drivers in pepper-hwio to run
+//! against unchanged: the FR5 controller on loopback TCP, the STM32 end-effector board on a
+//! pseudo-terminal, and the harvest physics that decides what a close does to the plant.
+
+pub mod fr5;
+pub mod harvest;
+pub mod kinematics;
+pub mod stm32;
+
+pub use fr5::{Fr5Emulator, Fr5EmulatorConfig, Fr5PoseHandle, RecordedCommand};
+pub use harvest::{FieldModel, HarvestJaws, HarvestPhysics, HarvestPhysicsConfig, InMemoryField, Junction};
+pub use stm32::{JawHook, Stm32Emulator, Stm32EmulatorConfig, Stm32Faults};
