@@ -47,7 +47,8 @@ impl Default for ArmConfig {
             call_timeout_ms: 2000,
             // The v3.8.5.1 stream pushes about 10 frames/s: 200 ms would flap on one late frame.
             stream_stale_ms: 500,
-            workspace_min_mm: [-300.0, 200.0, 50.0],
+            // Covers the plants ahead (+Y) and the basket behind-left, where the unload point is.
+            workspace_min_mm: [-400.0, -200.0, 50.0],
             workspace_max_mm: [700.0, 900.0, 900.0],
             initial_pose: [200.0, 300.0, 450.0, -90.0, 0.0, 0.0],
             picking_orientation_deg: [-90.0, 0.0, 0.0],

@@ -3,6 +3,7 @@
 pub mod effector;
 pub mod fr5;
 pub mod http;
+pub mod pick;
 pub mod rpc;
 pub mod state_stream;
 pub mod xmlrpc;

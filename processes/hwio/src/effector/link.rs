@@ -416,12 +416,14 @@ mod tests {
     use std::collections::VecDeque;
     use std::sync::{Arc, Mutex};
 
+    type Responder = Arc<dyn Fn(u16, &str) -> Vec<u8> + Send + Sync>;
+
     /// A scripted board: answers each command line with prepared bytes.
     #[derive(Clone)]
     struct Script {
         written: Arc<Mutex<Vec<u8>>>,
         to_read: Arc<Mutex<VecDeque<u8>>>,
-        responder: Arc<dyn Fn(u16, &str) -> Vec<u8> + Send + Sync>,
+        responder: Responder,
     }
 
     impl Read for Script {
