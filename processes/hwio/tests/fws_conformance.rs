@@ -1,0 +1,244 @@
+//! Conformance of the FR5 driver against a third-party fake of the controller:
+//! `fws.testing.FakeController` from PyPI `fairino-fws` (firmware v3.8.5.1 quirks), run by
+//! tools/fake-fr5/serve.py from the project-local venv `.local/venv`
+//! (create it with `scripts/setup-python.sh`).
+//!
+//! Without the venv these tests SKIP with a message, unless PEPPER_REQUIRE_FWS=1 (CI), which
+//! turns a missing venv into a failure.
+
+use pepper_hwio::fr5::{Fr5, Fr5Error, Fr5Settings, IkKind, MoveL};
+use pepper_hwio::rpc::RpcError;
+use pepper_hwio::state_stream::StateStream;
+use pepper_hwio::xmlrpc::Value;
+use std::io::{BufRead, BufReader, Write};
+use std::path::PathBuf;
+use std::process::{Child, ChildStdin, ChildStdout, Command, Stdio};
+use std::time::{Duration, Instant};
+
+struct Fake {
+    child: Child,
+    stdin: Option<ChildStdin>,
+    stdout: BufReader<ChildStdout>,
+    rpc_port: u16,
+    stream_port: u16,
+}
+
+impl Fake {
+    fn start() -> Option<Fake> {
+        let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..");
+        let python = root.join(".local/venv/bin/python");
+        if !python.exists() {
+            let msg = format!(
+                "fws conformance: {} not found; run scripts/setup-python.sh to create it",
+                python.display()
+            );
+            if std::env::var("PEPPER_REQUIRE_FWS").is_ok_and(|v| v == "1") {
+                panic!("{msg} (PEPPER_REQUIRE_FWS=1)");
+            }
+            eprintln!("\n*** SKIPPED: {msg} ***\n");
+            return None;
+        }
+        let mut child = Command::new(python)
+            .arg(root.join("tools/fake-fr5/serve.py"))
+            .stdin(Stdio::piped())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .expect("spawn the fake controller");
+        let stdin = child.stdin.take();
+        let mut stdout = BufReader::new(child.stdout.take().unwrap());
+        let mut line = String::new();
+        stdout.read_line(&mut line).expect("read the fake's ports");
+        let v: serde_json::Value = serde_json::from_str(&line).unwrap_or_else(|e| panic!("{e}: {line:?}"));
+        Some(Fake {
+            child,
+            stdin,
+            stdout,
+            rpc_port: v["rpc_port"].as_u64().unwrap() as u16,
+            stream_port: v["stream_port"].as_u64().unwrap() as u16,
+        })
+    }
+
+    fn ctl(&mut self, cmd: &str) -> serde_json::Value {
+        let stdin = self.stdin.as_mut().unwrap();
+        writeln!(stdin, "{cmd}").unwrap();
+        stdin.flush().unwrap();
+        let mut line = String::new();
+        self.stdout.read_line(&mut line).unwrap();
+        let v: serde_json::Value = serde_json::from_str(&line).unwrap();
+        assert_eq!(v["ok"], true, "{cmd}: {v}");
+        v
+    }
+
+    fn called(&mut self, name: &str) -> Vec<serde_json::Value> {
+        let v = self.ctl("calls");
+        v["calls"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .filter(|c| c[0] == name)
+            .map(|c| c[1].clone())
+            .collect()
+    }
+
+    fn driver(&self) -> Fr5 {
+        Fr5::new(&Fr5Settings {
+            host: "127.0.0.1".into(),
+            rpc_port: self.rpc_port,
+            state_port: self.stream_port,
+            call_timeout: Duration::from_secs(5),
+            // The fake pushes 10 frames/s.
+            stream_stale: Duration::from_millis(1500),
+        })
+    }
+}
+
+impl Drop for Fake {
+    fn drop(&mut self) {
+        // Closing stdin ends the fake; kill it only if it does not go.
+        drop(self.stdin.take());
+        let end = Instant::now() + Duration::from_secs(5);
+        while Instant::now() < end {
+            if let Ok(Some(_)) = self.child.try_wait() {
+                return;
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+#[test]
+fn getters_kinematics_and_error_codes() {
+    let Some(fake) = Fake::start() else { return };
+    let mut arm = fake.driver();
+    assert_eq!(arm.get_robot_error_code().unwrap(), (0, 0));
+    assert!(arm.get_robot_motion_done().unwrap());
+    let j = arm.get_actual_joint_pos_degree(0).unwrap();
+    assert_eq!(j, [0.0, -90.0, 90.0, -90.0, -90.0, 0.0]);
+    let tcp = arm.get_actual_tcp_pose(0).unwrap();
+    let fk = arm.get_forward_kin(&j).unwrap();
+    assert_eq!(tcp, fk);
+    let ik = arm.get_inverse_kin(IkKind::Absolute, &tcp, -1).unwrap();
+    let back = arm.get_forward_kin(&ik).unwrap();
+    for i in 0..3 {
+        assert!((back[i] - tcp[i]).abs() < 0.01, "{back:?} vs {tcp:?}");
+    }
+    // Error 112 for an unreachable target.
+    let e = arm
+        .get_inverse_kin(IkKind::Absolute, &[5000.0, 0.0, 0.0, 0.0, 0.0, 0.0], -1)
+        .unwrap_err();
+    assert!(matches!(e, Fr5Error::IkUnreachable { .. }), "{e}");
+    // Fault -506 for a method the firmware lacks; -502 for a wrong arity.
+    let e = arm
+        .call("GetDO", &[Value::Int(0), Value::Int(0)], true)
+        .unwrap_err();
+    assert!(matches!(e, Fr5Error::UnknownMethod { .. }), "{e}");
+    let e = arm
+        .call("GetForwardKin", &[Value::doubles(&[0.0; 5])], true)
+        .unwrap_err();
+    assert!(matches!(e, Fr5Error::WrongArity { .. }), "{e}");
+    // MoveJ is not served by this fake: the driver reports it as absent, not as a failure.
+    // (The check runs first, so the stream must be fresh.)
+    assert!(arm.stream().wait_fresh(Duration::from_secs(10)));
+    let e = arm
+        .move_j(&pepper_hwio::fr5::MoveJ::new(j, tcp, 10.0))
+        .unwrap_err();
+    assert!(matches!(e, Fr5Error::UnknownMethod { .. }), "{e}");
+    // Introspection never leaves the driver.
+    let e = arm.call("system.listMethods", &[], true).unwrap_err();
+    assert!(matches!(e, Fr5Error::Rpc(RpcError::Forbidden { .. })), "{e}");
+    for cmd in ["SetSpeed", "Mode", "RobotEnable", "ResetAllError", "StopMotion"] {
+        match cmd {
+            "SetSpeed" => arm.set_speed(30).unwrap(),
+            "Mode" => arm.mode(pepper_hwio::fr5::RobotMode::Automatic).unwrap(),
+            "RobotEnable" => arm.robot_enable(true).unwrap(),
+            "ResetAllError" => arm.reset_all_error().unwrap(),
+            _ => arm.stop_motion().unwrap(),
+        }
+    }
+}
+
+#[test]
+fn movel_goes_out_as_33_elements_and_never_while_faulted() {
+    let Some(mut fake) = Fake::start() else { return };
+    let mut arm = fake.driver();
+    assert!(arm.stream().wait_fresh(Duration::from_secs(10)));
+    let tcp = arm.get_actual_tcp_pose(0).unwrap();
+    let mut target = tcp;
+    target[2] -= 20.0;
+    let ik = arm.get_inverse_kin(IkKind::Absolute, &target, -1).unwrap();
+    arm.move_l(&MoveL::new(ik, target, 20.0)).unwrap();
+    let sent = fake.called("MoveL");
+    assert_eq!(sent.len(), 1);
+    let arr = sent[0][0].as_array().unwrap();
+    assert_eq!(arr.len(), 33);
+    assert_eq!(arr[8].as_f64().unwrap(), target[2]);
+    assert_eq!(arr[14].as_f64().unwrap(), 20.0);
+
+    // A latched fault: getters answer 14, and no motion command reaches the controller.
+    fake.ctl("trip_fault 1 22");
+    assert!(matches!(
+        arm.get_actual_tcp_pose(0),
+        Err(Fr5Error::ControllerFaulted { .. })
+    ));
+    assert!(matches!(
+        arm.get_actual_joint_pos_degree(0),
+        Err(Fr5Error::ControllerFaulted { .. })
+    ));
+    assert_eq!(arm.get_robot_error_code().unwrap(), (1, 22));
+    let e = arm.move_l(&MoveL::new(ik, target, 20.0)).unwrap_err();
+    assert!(matches!(e, Fr5Error::Faulted { main: 1, sub: 22 }), "{e}");
+    assert_eq!(fake.called("MoveL").len(), 1);
+    arm.reset_all_error().unwrap();
+    assert_eq!(arm.get_robot_error_code().unwrap(), (0, 0));
+    arm.move_l(&MoveL::new(ik, target, 20.0)).unwrap();
+    assert_eq!(fake.called("MoveL").len(), 2);
+    // A wrong-length array is refused by the controller with -502.
+    let mut bad = MoveL::new(ik, target, 20.0).to_wire();
+    if let Value::Array(a) = &mut bad {
+        a.pop();
+    }
+    let e = arm.call("MoveL", &[bad], false).unwrap_err();
+    assert!(matches!(e, Fr5Error::WrongArity { .. }), "{e}");
+}
+
+#[test]
+fn the_state_stream_parses_rejects_corrupt_frames_and_serves_one_client() {
+    let Some(mut fake) = Fake::start() else { return };
+    let arm = fake.driver();
+    assert!(arm.stream().wait_fresh(Duration::from_secs(10)));
+    let s = arm.stream().latest().unwrap();
+    assert_eq!(s.frame.joints_deg, [0.0, -90.0, 90.0, -90.0, -90.0, 0.0]);
+    // Torque: milli-N·m in the frame, N·m after decoding.
+    assert!(
+        (s.frame.joint_torque_nm[1] - -0.529).abs() < 1e-9,
+        "{:?}",
+        s.frame.joint_torque_nm
+    );
+    fake.ctl("set_joints 10 -80 70 -90 -90 5");
+    let end = Instant::now() + Duration::from_secs(10);
+    while arm.stream().latest().unwrap().frame.joints_deg[0] != 10.0 && Instant::now() < end {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    assert_eq!(
+        arm.stream().latest().unwrap().frame.joints_deg,
+        [10.0, -80.0, 70.0, -90.0, -90.0, 5.0]
+    );
+    // Corrupt frames are counted and dropped; the joints seen never change because of them.
+    let before = arm.stream_stats();
+    fake.ctl("corrupt 3");
+    let end = Instant::now() + Duration::from_secs(10);
+    while arm.stream_stats().bad_checksum < before.bad_checksum + 3 && Instant::now() < end {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let after = arm.stream_stats();
+    assert_eq!(after.bad_checksum, before.bad_checksum + 3, "{after:?}");
+    assert!(arm.stream().wait_fresh(Duration::from_secs(5)));
+    // The stream serves one client: a second reader gets nothing.
+    let second = StateStream::start("127.0.0.1", fake.stream_port, Duration::from_millis(1500));
+    assert!(!second.wait_fresh(Duration::from_millis(1500)));
+    assert_eq!(second.stats().frames_ok, 0);
+    assert!(arm.stream().is_fresh());
+}
