@@ -47,14 +47,16 @@ impl Default for ArmConfig {
             call_timeout_ms: 2000,
             // The v3.8.5.1 stream pushes about 10 frames/s: 200 ms would flap on one late frame.
             stream_stale_ms: 500,
-            // Covers the plants ahead (+Y) and the basket behind-left, where the unload point is.
+            // Covers the plants ahead (+Y) and the basket beside the arm, where the unload point is.
             workspace_min_mm: [-400.0, -200.0, 50.0],
             workspace_max_mm: [700.0, 900.0, 900.0],
             initial_pose: [200.0, 300.0, 450.0, -90.0, 0.0, 0.0],
             picking_orientation_deg: [-90.0, 0.0, 0.0],
             approach_offset_mm: [0.0, -20.0, -100.0],
             motion_timeout_ms: 15_000,
-            basket_center_mm: [-250.0, 0.0, 250.0],
+            // Beside the initial pose, about as far from it as the plants: with it the emulated
+            // cycle matches the paper's Figure 17 split (see docs/protocols/fr5.md).
+            basket_center_mm: [-100.0, 280.0, 200.0],
             unload_height_above_basket_mm: 150.0,
             speed_percent: 50.0,
             recovery_speed_percent: 15.0,

@@ -63,7 +63,7 @@ impl Default for Fr5EmulatorConfig {
             time_scale: 1.0,
             stream_hz: 50.0,
             max_joint_speed_deg_s: 180.0,
-            joint_acc_deg_s2: 150.0,
+            joint_acc_deg_s2: 80.0,
             max_linear_speed_mm_s: 1000.0,
             linear_acc_mm_s2: 500.0,
             stop_decel_factor: 2.0,

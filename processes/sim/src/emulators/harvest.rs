@@ -113,7 +113,7 @@ impl Default for HarvestPhysicsConfig {
             push_distance_mm: (15.0, 35.0),
             damage_probability: [0.1111, 0.3448, 0.5149, 0.75],
             approach_radius_mm: 60.0,
-            basket_center_mm: [-250.0, 0.0, 250.0],
+            basket_center_mm: [-100.0, 280.0, 200.0],
             basket_radius_mm: 150.0,
             seed: 1,
         }
@@ -358,7 +358,7 @@ mod tests {
         let mut h = HarvestPhysics::new(no_luck(), field(0));
         assert_eq!(h.close(&tool_at([103.0, 604.0, 398.0]), 25.0), Some(6.0));
         assert_eq!(h.held(), Some(1));
-        h.release(&tool_at([-250.0, 0.0, 400.0]));
+        h.release(&tool_at([-100.0, 280.0, 350.0]));
         assert_eq!(h.counts().in_basket, 1);
         assert!(h.field().junctions()[0].harvested);
         assert!(!h.field().junctions()[1].harvested);

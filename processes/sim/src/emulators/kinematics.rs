@@ -261,7 +261,6 @@ mod tests {
         let cfg = pepper_config_defaults();
         for p in cfg {
             let s = inverse(&p, &SEEDS[0]).unwrap_or_else(|| panic!("unreachable {p:?}"));
-            eprintln!("{p:?} -> {s:?}");
             assert!(close(&forward(&s), &p, 0.01, 0.01));
         }
     }
@@ -270,7 +269,7 @@ mod tests {
         vec![
             [200.0, 300.0, 450.0, -90.0, 0.0, 0.0],
             [150.0, 600.0, 350.0, -90.0, 0.0, 0.0],
-            [-250.0, 0.0, 400.0, -90.0, 0.0, 0.0],
+            [-100.0, 280.0, 350.0, -90.0, 0.0, 0.0],
         ]
     }
 

@@ -56,7 +56,7 @@ impl Default for Stm32EmulatorConfig {
             max_width_mm: 50.0,
             rod_speed_mm_s: 40.0,
             cut_dwell_s: 0.45,
-            release_width_mm: 40.0,
+            release_width_mm: 30.0,
             time_scale: 1.0,
             watchdog_ms: 0,
             stall_factor: 3.0,
