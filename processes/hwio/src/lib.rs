@@ -1,5 +1,6 @@
 //! Hardware I/O stage: FR5 driver, STM32 link, pick cycle.
 
+pub mod cli;
 pub mod effector;
 pub mod fr5;
 pub mod http;
