@@ -16,6 +16,18 @@ pub struct PlanningConfig {
     pub tool_T_camera: [f64; 16],
     /// Picking order: "depth_first" (paper) or "detection_order" (ablation).
     pub order: String,
+    /// How often a target whose pick was aborted (fault, safety stop) or refused is tried again
+    /// before it is frozen (see docs/planning.md).
+    pub aborted_retries: u32,
+    /// The arm counts as back at the initial pose (`arm.initial_pose`) within this distance, mm.
+    pub home_tolerance_mm: f64,
+    /// ... and within this rotation, degrees.
+    pub home_tolerance_deg: f64,
+    /// A frame without a valid camera pose takes the arm state nearest its capture time, if one
+    /// is at most this far away, ms.
+    pub pose_time_tolerance_ms: u64,
+    /// A pick without a result after this long is recorded as aborted, ms.
+    pub pick_result_timeout_ms: u64,
 }
 
 impl Default for PlanningConfig {
@@ -31,6 +43,11 @@ impl Default for PlanningConfig {
                 0.0, 0.0, 0.0, 1.0,
             ],
             order: "depth_first".into(),
+            aborted_retries: 1,
+            home_tolerance_mm: 5.0,
+            home_tolerance_deg: 2.0,
+            pose_time_tolerance_ms: 100,
+            pick_result_timeout_ms: 120_000,
         }
     }
 }
@@ -49,16 +66,73 @@ impl PlanningConfig {
         if t[12] != 0.0 || t[13] != 0.0 || t[14] != 0.0 || t[15] != 1.0 {
             v.fail("planning.tool_T_camera", "last row must be [0, 0, 0, 1]");
         }
-        for i in 0..3 {
-            for j in 0..3 {
+        // Orthonormal columns; written so that NaN fails too. One message is enough.
+        let orthonormal = (0..3).all(|i| {
+            (0..3).all(|j| {
                 let dot: f64 = (0..3).map(|k| t[4 * k + i] * t[4 * k + j]).sum();
                 let expect = if i == j { 1.0 } else { 0.0 };
-                if !((dot - expect).abs() <= 1e-6) {
-                    v.fail("planning.tool_T_camera", "rotation part must be orthonormal");
-                    return;
-                }
+                (dot - expect).abs() <= 1e-6
+            })
+        });
+        if !orthonormal {
+            v.fail("planning.tool_T_camera", "rotation part must be orthonormal");
+        } else {
+            let det = t[0] * (t[5] * t[10] - t[6] * t[9]) - t[1] * (t[4] * t[10] - t[6] * t[8])
+                + t[2] * (t[4] * t[9] - t[5] * t[8]);
+            if det < 0.0 {
+                v.fail("planning.tool_T_camera", "rotation part is a reflection (det -1)");
             }
         }
         v.one_of("planning.order", &self.order, &["depth_first", "detection_order"]);
+        v.range_u32("planning.aborted_retries", self.aborted_retries, 0, 10);
+        v.range_f64_open_low("planning.home_tolerance_mm", self.home_tolerance_mm, 0.0, 100.0);
+        v.range_f64_open_low("planning.home_tolerance_deg", self.home_tolerance_deg, 0.0, 45.0);
+        v.range_u64(
+            "planning.pose_time_tolerance_ms",
+            self.pose_time_tolerance_ms,
+            1,
+            10_000,
+        );
+        v.range_u64(
+            "planning.pick_result_timeout_ms",
+            self.pick_result_timeout_ms,
+            1_000,
+            3_600_000,
+        );
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use crate::Config;
+    use std::path::Path;
+
+    fn errors(text: &str) -> String {
+        match Config::from_toml_str(text, Path::new("t.toml")) {
+            Ok(_) => String::new(),
+            Err(e) => e.to_string(),
+        }
+    }
+
+    #[test]
+    fn planning_defaults_are_valid() {
+        assert_eq!(errors(""), "");
+        let c = super::PlanningConfig::default();
+        assert_eq!(c.aborted_retries, 1);
+        assert_eq!(c.frames_without_targets_to_finish, 20);
+    }
+
+    #[test]
+    fn bad_hand_eye_and_ranges_are_all_reported() {
+        let e = errors(
+            "[planning]\ntool_T_camera = [2,0,0,0, 0,1,0,0, 0,0,1,0, 0,0,0,1]\n\
+             order = \"random\"\naborted_retries = 99\nhome_tolerance_mm = 0\n",
+        );
+        assert!(e.contains("orthonormal"), "{e}");
+        assert!(e.contains("planning.order"), "{e}");
+        assert!(e.contains("planning.aborted_retries"), "{e}");
+        assert!(e.contains("planning.home_tolerance_mm"), "{e}");
+        let e = errors("[planning]\ntool_T_camera = [-1,0,0,0, 0,1,0,0, 0,0,1,0, 0,0,0,1]\n");
+        assert!(e.contains("reflection"), "{e}");
     }
 }
