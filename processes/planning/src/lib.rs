@@ -1,1 +1,5 @@
-//! Planning stage: picking order, ID freeze, harvest log.
+//! Planning stage: picking order, ID freeze, harvest log, hand-eye calibration.
+//!
+//! Everything here is plain library code without IPC; `main.rs` wires it to the services.
+
+pub mod pose;
