@@ -2,4 +2,9 @@
 //!
 //! Everything here is plain library code without IPC; `main.rs` wires it to the services.
 
+pub mod freeze;
+pub mod planner;
 pub mod pose;
+
+#[cfg(test)]
+pub(crate) mod testkit;

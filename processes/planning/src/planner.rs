@@ -1,0 +1,1148 @@
+//! The planner state machine (paper 2.6): stable tracks in, one pick request at a time out.
+//!
+//! Pure: it is fed track lists, arm states, pick results and the harvest log's commit
+//! acknowledgements, with the current time, and answers with what to do. It never blocks, never
+//! does I/O and never panics on bad input (samples are validated here as well as by the
+//! receiver). See `docs/planning.md` for the rules and why.
+
+use crate::freeze::{FreezeMatch, FreezeReason, FreezeSet, FrozenTarget, RetryLedger};
+use crate::pose;
+use nalgebra::Isometry3;
+use pepper_shared_types::{
+    ArmState, PickOutcome, PickPhase, PickRequest, PickResult, RejectReason, TrackList, TrackState,
+    ARM_FLAG_CONNECTED, ARM_FLAG_EFFECTOR_OK, ARM_FLAG_FAULTED, ARM_FLAG_MOVING, ARM_FLAG_PICK_IN_PROGRESS,
+    ARM_FLAG_STREAM_FRESH, FORMAT_VERSION, FRAME_FLAG_ARM_IN_MOTION, FRAME_FLAG_POSE_VALID,
+    PICK_PHASES_TIMED, TRACK_FLAG_HAS_SMOOTHED_POINT,
+};
+use std::cmp::Ordering;
+use std::collections::VecDeque;
+
+/// Arm states older than this (relative to the newest) are dropped from the pose history.
+const ARM_HISTORY_NS: u64 = 2_000_000_000;
+/// Upper bound on the pose history (the FR5 streams at 125 Hz; 2 s is 250 samples).
+const ARM_HISTORY_MAX: usize = 1024;
+
+/// Arm-state flags that must all be set before planning issues a pick.
+const ARM_READY_FLAGS: u32 = ARM_FLAG_CONNECTED | ARM_FLAG_STREAM_FRESH | ARM_FLAG_EFFECTOR_OK;
+/// Arm-state flags of which none may be set.
+const ARM_BUSY_FLAGS: u32 = ARM_FLAG_FAULTED | ARM_FLAG_MOVING | ARM_FLAG_PICK_IN_PROGRESS;
+
+/// In which order candidates are picked.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PickOrder {
+    /// Nearest camera depth first (the paper's strategy).
+    DepthFirst,
+    /// The order tracks were first detected in (ascending track id): the ablation baseline.
+    DetectionOrder,
+}
+
+impl PickOrder {
+    pub fn parse(s: &str) -> Option<Self> {
+        match s {
+            "depth_first" => Some(Self::DepthFirst),
+            "detection_order" => Some(Self::DetectionOrder),
+            _ => None,
+        }
+    }
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::DepthFirst => "depth_first",
+            Self::DetectionOrder => "detection_order",
+        }
+    }
+}
+
+/// What the planner needs from the configuration.
+#[derive(Debug, Clone)]
+pub struct PlannerSettings {
+    pub order: PickOrder,
+    pub freeze_radius_mm: f64,
+    pub frames_without_targets_to_finish: u32,
+    /// The hand-eye result (mm).
+    pub tool_T_camera: Isometry3<f64>,
+    /// `base_T_tool` at the initial (observation) pose.
+    pub home_base_T_tool: Isometry3<f64>,
+    pub home_tolerance_mm: f64,
+    pub home_tolerance_deg: f64,
+    pub pose_time_tolerance_ns: u64,
+    pub aborted_retries: u32,
+    pub pick_result_timeout_ns: u64,
+    /// Targets outside this box (base frame, mm) are unreachable and never requested.
+    pub workspace_min_mm: [f64; 3],
+    pub workspace_max_mm: [f64; 3],
+}
+
+impl PlannerSettings {
+    pub fn from_config(cfg: &pepper_config::Config) -> Result<Self, PlannerError> {
+        let p = &cfg.planning;
+        let order = PickOrder::parse(&p.order)
+            .ok_or_else(|| PlannerError::Config(format!("planning.order: unknown order {:?}", p.order)))?;
+        let tool_T_camera = pose::isometry_from_row_major(&p.tool_T_camera)
+            .map_err(|e| PlannerError::Config(format!("planning.tool_T_camera: {e}")))?;
+        let home_base_T_tool = pose::fr5_pose_to_isometry(&cfg.arm.initial_pose)
+            .map_err(|e| PlannerError::Config(format!("arm.initial_pose: {e}")))?;
+        Ok(Self {
+            order,
+            freeze_radius_mm: p.freeze_radius_mm,
+            frames_without_targets_to_finish: p.frames_without_targets_to_finish,
+            tool_T_camera,
+            home_base_T_tool,
+            home_tolerance_mm: p.home_tolerance_mm,
+            home_tolerance_deg: p.home_tolerance_deg,
+            pose_time_tolerance_ns: p.pose_time_tolerance_ms.saturating_mul(1_000_000),
+            aborted_retries: p.aborted_retries,
+            pick_result_timeout_ns: p.pick_result_timeout_ms.saturating_mul(1_000_000),
+            workspace_min_mm: cfg.arm.workspace_min_mm,
+            workspace_max_mm: cfg.arm.workspace_max_mm,
+        })
+    }
+
+    fn in_workspace(&self, p: &[f64; 3]) -> bool {
+        (0..3).all(|i| p[i] >= self.workspace_min_mm[i] && p[i] <= self.workspace_max_mm[i])
+    }
+}
+
+/// Errors the caller should count and log; none of them changes the planner's state.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum PlannerError {
+    #[error("configuration: {0}")]
+    Config(String),
+    #[error("rejected {what}: {}", reason.as_str())]
+    Rejected {
+        what: &'static str,
+        reason: RejectReason,
+    },
+    #[error("pick result for request {got:#x} does not match: {expected}")]
+    UnexpectedResult { got: u64, expected: String },
+    #[error("commit acknowledged for request {got:#x} does not match: {expected}")]
+    UnexpectedCommit { got: u64, expected: String },
+}
+
+/// What the harvest log restores after a restart of planning.
+#[derive(Debug, Clone, Default)]
+pub struct PlannerMemory {
+    /// Every frozen target of the run (including inherited ones).
+    pub frozen: Vec<FrozenTarget>,
+    /// Every aborted or refused attempt of the run: (track id, base-frame target).
+    pub interrupted: Vec<(u64, [f64; 3])>,
+    /// Attempts of the run so far; the next pick gets `attempts + 1` as its order index.
+    pub attempts: u32,
+}
+
+/// A stable, unfrozen, reachable track that could be picked now.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Candidate {
+    pub track_id: u64,
+    /// The smoothed junction point in the camera frame, mm.
+    pub camera_mm: [f64; 3],
+    /// The same point in the base frame, mm.
+    pub base_mm: [f64; 3],
+}
+
+/// The picking order as a total order: depth first is camera Z ascending, then lateral distance
+/// from the optical axis ascending, then track id ascending; detection order is track id
+/// ascending. `total_cmp` keeps it total even for values a validator let through.
+pub fn compare_candidates(order: PickOrder, a: &Candidate, b: &Candidate) -> Ordering {
+    match order {
+        PickOrder::DepthFirst => {
+            let lateral = |c: &Candidate| c.camera_mm[0].hypot(c.camera_mm[1]);
+            a.camera_mm[2]
+                .total_cmp(&b.camera_mm[2])
+                .then_with(|| lateral(a).total_cmp(&lateral(b)))
+                .then_with(|| a.track_id.cmp(&b.track_id))
+        }
+        PickOrder::DetectionOrder => a.track_id.cmp(&b.track_id),
+    }
+}
+
+/// A pick the planner wants made. Record it in the harvest log, then send `request`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PickPlan {
+    pub request: PickRequest,
+    /// 1-based position of this attempt in the run.
+    pub order_index: u32,
+    pub camera_point_mm: [f64; 3],
+    /// Candidates this pick was chosen from.
+    pub candidate_count: u32,
+    /// Aborted or refused attempts at this target before this one.
+    pub earlier_interruptions: u32,
+}
+
+/// Why a track list was not used.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum IgnoreReason {
+    /// The task is complete.
+    Complete,
+    /// Vision is suspended while a pick is in progress.
+    PickOutstanding,
+    /// The last outcome is not yet committed to the harvest log.
+    AwaitingCommit,
+    /// The arm is not idle at the initial pose, or not healthy.
+    ArmNotReady,
+    /// The frame was taken while the arm moved.
+    ArmInMotion,
+    /// The frame was taken before the arm settled at the initial pose (or before the last
+    /// pick's outcome).
+    CapturedBeforeSettled,
+    /// No camera pose for the frame: no valid pose in it and no arm state near its time.
+    NoPose,
+}
+
+impl IgnoreReason {
+    pub const ALL: [IgnoreReason; 7] = [
+        IgnoreReason::Complete,
+        IgnoreReason::PickOutstanding,
+        IgnoreReason::AwaitingCommit,
+        IgnoreReason::ArmNotReady,
+        IgnoreReason::ArmInMotion,
+        IgnoreReason::CapturedBeforeSettled,
+        IgnoreReason::NoPose,
+    ];
+}
+
+/// The planner's answer to a track list.
+#[derive(Debug, Clone, PartialEq)]
+pub enum TrackVerdict {
+    Ignored(IgnoreReason),
+    /// An evaluated frame without a candidate.
+    NoCandidate {
+        frames_without_target: u32,
+        /// Stable, unfrozen tracks outside the workspace box.
+        unreachable: u32,
+    },
+    Pick(PickPlan),
+    /// This frame completed the task: end the run.
+    Complete {
+        frames_without_target: u32,
+    },
+}
+
+/// A verdict plus the freezes new tracks inherited in this list (persist them).
+#[derive(Debug, Clone, PartialEq)]
+pub struct TrackReport {
+    pub verdict: TrackVerdict,
+    pub inherited: Vec<FrozenTarget>,
+}
+
+/// How a pick ended, to be committed to the harvest log before the next pick.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Settlement {
+    pub request_id: u64,
+    pub track_id: u64,
+    pub outcome: PickOutcome,
+    pub reason: String,
+    pub phase_duration_ns: [u64; PICK_PHASES_TIMED],
+    /// The freeze this outcome causes, if any.
+    pub freeze: Option<FrozenTarget>,
+    /// Aborted or refused attempts at this target so far, this one included.
+    pub interruptions: u32,
+}
+
+/// Where the planner is.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum PlannerState {
+    /// No pick outstanding; picks when the arm is ready and a candidate is seen.
+    Idle,
+    PickOutstanding {
+        request: PickRequest,
+        sent_ns: u64,
+    },
+    AwaitingCommit {
+        request_id: u64,
+    },
+    Complete,
+}
+
+/// Counters for the stage statistics.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct PlannerCounters {
+    pub lists_evaluated: u64,
+    /// Indexed like [`IgnoreReason::ALL`].
+    pub lists_ignored: [u64; 7],
+    pub rejected: u64,
+    pub picks_requested: u64,
+    pub inherited_freezes: u64,
+    pub unexpected_results: u64,
+    pub timeouts: u64,
+}
+
+#[derive(Debug, Clone)]
+struct ArmSample {
+    time_ns: u64,
+    base_T_tool: Isometry3<f64>,
+    still: bool,
+}
+
+/// The planner.
+#[derive(Debug, Clone)]
+pub struct Planner {
+    settings: PlannerSettings,
+    epoch: u32,
+    next_sequence: u32,
+    attempts: u32,
+    frozen: FreezeSet,
+    retries: RetryLedger,
+    state: PlannerState,
+    frames_without_target: u32,
+    arm_history: VecDeque<ArmSample>,
+    /// Time of the first arm state of the current streak of "ready at home" states.
+    ready_since_ns: Option<u64>,
+    /// Frames captured before this are not used (set when an outcome is committed).
+    frames_after_ns: u64,
+    counters: PlannerCounters,
+}
+
+impl Planner {
+    /// A planner for one run. `epoch` goes into the high 32 bits of every request id and must
+    /// differ between planning restarts (the harvest log hands them out).
+    pub fn new(settings: PlannerSettings, memory: PlannerMemory, epoch: u32) -> Self {
+        let mut frozen = FreezeSet::new(settings.freeze_radius_mm);
+        for f in memory.frozen {
+            frozen.freeze(f);
+        }
+        let mut retries = RetryLedger::new(settings.freeze_radius_mm);
+        for (id, p) in &memory.interrupted {
+            retries.record(*id, p);
+        }
+        Self {
+            settings,
+            epoch,
+            next_sequence: 1,
+            attempts: memory.attempts,
+            frozen,
+            retries,
+            state: PlannerState::Idle,
+            frames_without_target: 0,
+            arm_history: VecDeque::new(),
+            ready_since_ns: None,
+            frames_after_ns: 0,
+            counters: PlannerCounters::default(),
+        }
+    }
+
+    pub fn state(&self) -> PlannerState {
+        self.state
+    }
+
+    pub fn settings(&self) -> &PlannerSettings {
+        &self.settings
+    }
+
+    pub fn counters(&self) -> &PlannerCounters {
+        &self.counters
+    }
+
+    pub fn frozen(&self) -> &FreezeSet {
+        &self.frozen
+    }
+
+    pub fn frames_without_target(&self) -> u32 {
+        self.frames_without_target
+    }
+
+    pub fn is_complete(&self) -> bool {
+        self.state == PlannerState::Complete
+    }
+
+    /// Whether the last arm state said idle, healthy and at the initial pose.
+    pub fn arm_ready(&self) -> bool {
+        self.ready_since_ns.is_some()
+    }
+
+    fn at_home(&self, base_T_tool: &Isometry3<f64>) -> bool {
+        let home = &self.settings.home_base_T_tool;
+        let d = (base_T_tool.translation.vector - home.translation.vector).norm();
+        let a = pose::rotation_angle_between_deg(&base_T_tool.rotation, &home.rotation);
+        d <= self.settings.home_tolerance_mm && a <= self.settings.home_tolerance_deg
+    }
+
+    /// Feeds one arm state.
+    pub fn on_arm_state(&mut self, s: &ArmState) -> Result<(), PlannerError> {
+        if let Err(reason) = s.validate() {
+            self.counters.rejected += 1;
+            return Err(PlannerError::Rejected {
+                what: "arm state",
+                reason,
+            });
+        }
+        let base_T_tool = match pose::isometry_from_row_major(&s.base_T_tool) {
+            Ok(t) => t,
+            Err(_) => {
+                self.counters.rejected += 1;
+                return Err(PlannerError::Rejected {
+                    what: "arm state",
+                    reason: RejectReason::BadTransform,
+                });
+            }
+        };
+        let still = s.flags & ARM_FLAG_MOVING == 0;
+        let ready = still
+            && s.flags & ARM_READY_FLAGS == ARM_READY_FLAGS
+            && s.flags & ARM_BUSY_FLAGS == 0
+            && s.phase == PickPhase::Idle as u32
+            && self.at_home(&base_T_tool);
+        if ready {
+            self.ready_since_ns.get_or_insert(s.time_ns);
+        } else {
+            self.ready_since_ns = None;
+        }
+        self.arm_history.push_back(ArmSample {
+            time_ns: s.time_ns,
+            base_T_tool,
+            still,
+        });
+        while self.arm_history.len() > ARM_HISTORY_MAX
+            || self
+                .arm_history
+                .front()
+                .is_some_and(|f| s.time_ns.saturating_sub(f.time_ns) > ARM_HISTORY_NS)
+        {
+            self.arm_history.pop_front();
+        }
+        Ok(())
+    }
+
+    /// The camera pose for a frame: the frame's own pose when valid, else the arm state nearest
+    /// the capture time times the hand-eye transform.
+    fn camera_pose_for(&self, list: &TrackList) -> Result<Isometry3<f64>, IgnoreReason> {
+        if list.frame_flags & FRAME_FLAG_POSE_VALID != 0 {
+            return pose::isometry_from_row_major(&list.base_T_camera).map_err(|_| IgnoreReason::NoPose);
+        }
+        let t = list.frame_capture_time_ns;
+        let nearest = self
+            .arm_history
+            .iter()
+            .min_by_key(|s| s.time_ns.abs_diff(t))
+            .filter(|s| s.time_ns.abs_diff(t) <= self.settings.pose_time_tolerance_ns)
+            .ok_or(IgnoreReason::NoPose)?;
+        if !nearest.still {
+            return Err(IgnoreReason::ArmInMotion);
+        }
+        Ok(pose::base_T_camera(
+            &nearest.base_T_tool,
+            &self.settings.tool_T_camera,
+        ))
+    }
+
+    fn ignore(&mut self, why: IgnoreReason) -> TrackReport {
+        if let Some(i) = IgnoreReason::ALL.iter().position(|r| *r == why) {
+            self.counters.lists_ignored[i] += 1;
+        }
+        TrackReport {
+            verdict: TrackVerdict::Ignored(why),
+            inherited: Vec::new(),
+        }
+    }
+
+    /// Feeds one track list; `now_ns` is CLOCK_MONOTONIC.
+    pub fn on_track_list(&mut self, list: &TrackList, now_ns: u64) -> Result<TrackReport, PlannerError> {
+        if let Err(reason) = list.validate() {
+            self.counters.rejected += 1;
+            return Err(PlannerError::Rejected {
+                what: "track list",
+                reason,
+            });
+        }
+        match self.state {
+            PlannerState::Complete => return Ok(self.ignore(IgnoreReason::Complete)),
+            PlannerState::PickOutstanding { .. } => return Ok(self.ignore(IgnoreReason::PickOutstanding)),
+            PlannerState::AwaitingCommit { .. } => return Ok(self.ignore(IgnoreReason::AwaitingCommit)),
+            PlannerState::Idle => {}
+        }
+        let Some(ready_since) = self.ready_since_ns else {
+            return Ok(self.ignore(IgnoreReason::ArmNotReady));
+        };
+        if list.frame_flags & FRAME_FLAG_ARM_IN_MOTION != 0 {
+            return Ok(self.ignore(IgnoreReason::ArmInMotion));
+        }
+        if list.frame_capture_time_ns < ready_since.max(self.frames_after_ns) {
+            return Ok(self.ignore(IgnoreReason::CapturedBeforeSettled));
+        }
+        let base_T_camera = match self.camera_pose_for(list) {
+            Ok(p) => p,
+            Err(why) => return Ok(self.ignore(why)),
+        };
+        self.counters.lists_evaluated += 1;
+
+        let mut inherited = Vec::new();
+        let mut candidates = Vec::new();
+        let mut unreachable = 0u32;
+        for t in list.as_slice() {
+            if t.flags & TRACK_FLAG_HAS_SMOOTHED_POINT == 0 || t.state != TrackState::Tracked as u32 {
+                continue;
+            }
+            let camera_mm = t.point_smoothed_camera_mm.map(f64::from);
+            let base_mm = pose::transform_point(&base_T_camera, &camera_mm);
+            match self.frozen.lookup(t.track_id, &base_mm) {
+                FreezeMatch::ById => continue,
+                FreezeMatch::ByPosition(_) => {
+                    let f = FrozenTarget {
+                        track_id: t.track_id,
+                        position_base_mm: base_mm,
+                        reason: FreezeReason::Inherited,
+                    };
+                    self.frozen.freeze(f);
+                    self.counters.inherited_freezes += 1;
+                    inherited.push(f);
+                    continue;
+                }
+                FreezeMatch::NotFrozen => {}
+            }
+            if !t.is_stable() {
+                continue;
+            }
+            if !self.settings.in_workspace(&base_mm) {
+                unreachable += 1;
+                continue;
+            }
+            candidates.push(Candidate {
+                track_id: t.track_id,
+                camera_mm,
+                base_mm,
+            });
+        }
+
+        let order = self.settings.order;
+        let Some(chosen) = candidates
+            .iter()
+            .min_by(|a, b| compare_candidates(order, a, b))
+            .copied()
+        else {
+            self.frames_without_target = self.frames_without_target.saturating_add(1);
+            let verdict = if self.frames_without_target >= self.settings.frames_without_targets_to_finish {
+                self.state = PlannerState::Complete;
+                TrackVerdict::Complete {
+                    frames_without_target: self.frames_without_target,
+                }
+            } else {
+                TrackVerdict::NoCandidate {
+                    frames_without_target: self.frames_without_target,
+                    unreachable,
+                }
+            };
+            return Ok(TrackReport { verdict, inherited });
+        };
+
+        self.frames_without_target = 0;
+        let request_id = (u64::from(self.epoch) << 32) | u64::from(self.next_sequence);
+        self.next_sequence = self.next_sequence.wrapping_add(1).max(1);
+        self.attempts = self.attempts.saturating_add(1);
+        let request = PickRequest {
+            format_version: FORMAT_VERSION,
+            _pad: 0,
+            request_id,
+            track_id: chosen.track_id,
+            target_base_mm: chosen.base_mm,
+            requested_time_ns: now_ns,
+        };
+        self.state = PlannerState::PickOutstanding {
+            request,
+            sent_ns: now_ns,
+        };
+        self.counters.picks_requested += 1;
+        let plan = PickPlan {
+            request,
+            order_index: self.attempts,
+            camera_point_mm: chosen.camera_mm,
+            candidate_count: candidates.len() as u32,
+            earlier_interruptions: self.retries.interrupted(chosen.track_id, &chosen.base_mm),
+        };
+        Ok(TrackReport {
+            verdict: TrackVerdict::Pick(plan),
+            inherited,
+        })
+    }
+
+    /// Feeds hwio's answer to the outstanding request.
+    pub fn on_pick_result(&mut self, r: &PickResult, now_ns: u64) -> Result<Settlement, PlannerError> {
+        if let Err(reason) = r.validate() {
+            self.counters.rejected += 1;
+            return Err(PlannerError::Rejected {
+                what: "pick result",
+                reason,
+            });
+        }
+        let PlannerState::PickOutstanding { request, .. } = self.state else {
+            self.counters.unexpected_results += 1;
+            return Err(PlannerError::UnexpectedResult {
+                got: r.request_id,
+                expected: format!("no request outstanding ({:?})", self.state),
+            });
+        };
+        if r.request_id != request.request_id {
+            self.counters.unexpected_results += 1;
+            return Err(PlannerError::UnexpectedResult {
+                got: r.request_id,
+                expected: format!("request {:#x} is outstanding", request.request_id),
+            });
+        }
+        // `validate` checked the value; Aborted is the conservative reading if it ever did not.
+        let outcome = PickOutcome::from_u32(r.outcome).unwrap_or(PickOutcome::Aborted);
+        Ok(self.settle(request, outcome, r.reason_text(), r.phase_duration_ns, now_ns))
+    }
+
+    /// Checks the outstanding pick against its deadline; a pick without a result in time is
+    /// settled as aborted (hwio died or the response was lost).
+    pub fn on_tick(&mut self, now_ns: u64) -> Option<Settlement> {
+        let PlannerState::PickOutstanding { request, sent_ns } = self.state else {
+            return None;
+        };
+        if now_ns.saturating_sub(sent_ns) < self.settings.pick_result_timeout_ns {
+            return None;
+        }
+        self.counters.timeouts += 1;
+        let reason = format!(
+            "no pick result within {} ms",
+            self.settings.pick_result_timeout_ns / 1_000_000
+        );
+        Some(self.settle(
+            request,
+            PickOutcome::Aborted,
+            reason,
+            [0; PICK_PHASES_TIMED],
+            now_ns,
+        ))
+    }
+
+    fn settle(
+        &mut self,
+        request: PickRequest,
+        outcome: PickOutcome,
+        reason: String,
+        phase_duration_ns: [u64; PICK_PHASES_TIMED],
+        now_ns: u64,
+    ) -> Settlement {
+        let (request_id, track_id, target_mm) =
+            (request.request_id, request.track_id, request.target_base_mm);
+        let mut interruptions = self.retries.interrupted(track_id, &target_mm);
+        let freeze_reason = match outcome {
+            PickOutcome::Success => Some(FreezeReason::Picked),
+            PickOutcome::Failed => Some(FreezeReason::Failed),
+            PickOutcome::Aborted | PickOutcome::Refused => {
+                interruptions = self.retries.record(track_id, &target_mm);
+                (interruptions > self.settings.aborted_retries).then_some(FreezeReason::RetriesExhausted)
+            }
+        };
+        let freeze = freeze_reason.map(|reason| FrozenTarget {
+            track_id,
+            position_base_mm: target_mm,
+            reason,
+        });
+        if let Some(f) = freeze {
+            self.frozen.freeze(f);
+        }
+        self.state = PlannerState::AwaitingCommit { request_id };
+        self.frames_after_ns = self.frames_after_ns.max(now_ns);
+        Settlement {
+            request_id,
+            track_id,
+            outcome,
+            reason,
+            phase_duration_ns,
+            freeze,
+            interruptions,
+        }
+    }
+
+    /// The harvest log has committed the outcome of `request_id`; planning may go on.
+    pub fn outcome_committed(&mut self, request_id: u64) -> Result<(), PlannerError> {
+        match self.state {
+            PlannerState::AwaitingCommit { request_id: r } if r == request_id => {
+                self.state = PlannerState::Idle;
+                self.frames_without_target = 0;
+                Ok(())
+            }
+            other => Err(PlannerError::UnexpectedCommit {
+                got: request_id,
+                expected: format!("{other:?}"),
+            }),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::testkit::*;
+    use pepper_shared_types::Track;
+
+    const FRAME_NS: u64 = 33_000_000;
+
+    /// Drives a planner with the arm at home, one arm state before each frame.
+    struct Harness {
+        planner: Planner,
+        now_ns: u64,
+        sequence: u64,
+    }
+
+    impl Harness {
+        fn new(settings: PlannerSettings) -> Self {
+            Self::with_memory(settings, PlannerMemory::default())
+        }
+
+        fn with_memory(settings: PlannerSettings, memory: PlannerMemory) -> Self {
+            let mut h = Self {
+                planner: Planner::new(settings, memory, 3),
+                now_ns: 1_000_000_000,
+                sequence: 0,
+            };
+            h.planner.on_arm_state(&home_state(h.now_ns)).unwrap();
+            h
+        }
+
+        fn frame(&mut self, tracks: &[Track]) -> TrackReport {
+            self.now_ns += FRAME_NS;
+            self.sequence += 1;
+            self.planner.on_arm_state(&home_state(self.now_ns)).unwrap();
+            let list = track_list(self.sequence, self.now_ns, tracks);
+            self.planner
+                .on_track_list(&list, self.now_ns + 1_000_000)
+                .unwrap()
+        }
+
+        fn expect_pick(&mut self, tracks: &[Track]) -> PickPlan {
+            match self.frame(tracks).verdict {
+                TrackVerdict::Pick(p) => p,
+                v => panic!("expected a pick, got {v:?}"),
+            }
+        }
+
+        /// Moves the arm away and back, then answers the pick and commits.
+        fn finish(&mut self, plan: &PickPlan, outcome: PickOutcome) -> Settlement {
+            for _ in 0..3 {
+                self.now_ns += FRAME_NS;
+                self.planner.on_arm_state(&moving_state(self.now_ns)).unwrap();
+            }
+            self.now_ns += FRAME_NS;
+            self.planner.on_arm_state(&home_state(self.now_ns)).unwrap();
+            let s = self
+                .planner
+                .on_pick_result(&pick_result(&plan.request, outcome, "test"), self.now_ns)
+                .unwrap();
+            self.planner.outcome_committed(s.request_id).unwrap();
+            s
+        }
+    }
+
+    #[test]
+    fn depth_first_with_documented_tie_breaks() {
+        let mut h = Harness::new(settings());
+        let tracks = [
+            track(1, [0.0, 0.0, 450.0], true),
+            track(2, [50.0, 0.0, 400.0], true),
+            track(3, [-20.0, 0.0, 400.0], true),
+            track(4, [20.0, 0.0, 400.0], true),
+            track(5, [0.0, 0.0, 350.0], false),
+        ];
+        // 5 is nearest but not stable; 2, 3, 4 tie on depth; 3 and 4 tie on lateral distance.
+        let p = h.expect_pick(&tracks);
+        assert_eq!(p.request.track_id, 3);
+        assert_eq!(p.candidate_count, 4);
+        assert_eq!(p.order_index, 1);
+        assert_eq!(p.request.request_id >> 32, 3, "epoch in the high bits");
+        h.finish(&p, PickOutcome::Success);
+        let order: Vec<u64> = (0..3)
+            .map(|_| {
+                let p = h.expect_pick(&tracks);
+                h.finish(&p, PickOutcome::Success);
+                p.request.track_id
+            })
+            .collect();
+        assert_eq!(order, vec![4, 2, 1]);
+    }
+
+    #[test]
+    fn detection_order_ablation_picks_oldest_track_first() {
+        let mut s = settings();
+        s.order = PickOrder::DetectionOrder;
+        let mut h = Harness::new(s);
+        let p = h.expect_pick(&[
+            track(9, [0.0, 0.0, 300.0], true),
+            track(4, [0.0, 0.0, 500.0], true),
+        ]);
+        assert_eq!(p.request.track_id, 4);
+    }
+
+    #[test]
+    fn target_is_camera_point_through_arm_pose_and_hand_eye() {
+        let mut h = Harness::new(settings());
+        let cam = [30.0, -40.0, 420.0];
+        let p = h.expect_pick(&[track(1, cam, true)]);
+        let expect = base_point_of(&cam);
+        for (got, want) in p.request.target_base_mm.iter().zip(expect) {
+            assert!((got - want).abs() < 1e-3);
+        }
+        // Home (200,300,450), rx = -90: the camera looks along base +Y from (200, 340, 510).
+        assert!((expect[0] - 230.0).abs() < 1e-9 && (expect[1] - 760.0).abs() < 1e-9);
+        assert!((expect[2] - 550.0).abs() < 1e-9, "{expect:?}");
+    }
+
+    #[test]
+    fn frame_pose_is_used_when_valid() {
+        let mut h = Harness::new(settings());
+        h.now_ns += FRAME_NS;
+        h.planner.on_arm_state(&home_state(h.now_ns)).unwrap();
+        let mut l = track_list(1, h.now_ns, &[track(1, [0.0, 0.0, 400.0], true)]);
+        let bTc = Isometry3::translation(100.0, 500.0, 300.0);
+        l.base_T_camera = pose::isometry_to_row_major(&bTc);
+        l.frame_flags |= FRAME_FLAG_POSE_VALID;
+        match h.planner.on_track_list(&l, h.now_ns).unwrap().verdict {
+            TrackVerdict::Pick(p) => assert_eq!(p.request.target_base_mm, [100.0, 500.0, 700.0]),
+            v => panic!("{v:?}"),
+        }
+    }
+
+    #[test]
+    fn vision_is_suspended_during_a_pick_and_until_the_arm_is_home() {
+        let mut h = Harness::new(settings());
+        let tracks = [
+            track(1, [0.0, 0.0, 400.0], true),
+            track(2, [0.0, 0.0, 500.0], true),
+        ];
+        let p = h.expect_pick(&tracks);
+        // Lists while the pick is outstanding are ignored, whatever they hold.
+        assert_eq!(
+            h.frame(&tracks).verdict,
+            TrackVerdict::Ignored(IgnoreReason::PickOutstanding)
+        );
+        // The result arrives while the arm is still moving; commit; the arm is not home yet.
+        h.now_ns += FRAME_NS;
+        h.planner.on_arm_state(&moving_state(h.now_ns)).unwrap();
+        let s = h
+            .planner
+            .on_pick_result(&pick_result(&p.request, PickOutcome::Success, ""), h.now_ns)
+            .unwrap();
+        let l = track_list(90, h.now_ns, &tracks);
+        assert_eq!(
+            h.planner.on_track_list(&l, h.now_ns).unwrap().verdict,
+            TrackVerdict::Ignored(IgnoreReason::AwaitingCommit),
+            "no pick before the outcome is committed"
+        );
+        h.planner.outcome_committed(s.request_id).unwrap();
+        assert_eq!(
+            h.planner.on_track_list(&l, h.now_ns).unwrap().verdict,
+            TrackVerdict::Ignored(IgnoreReason::ArmNotReady)
+        );
+        // Home again, but a frame captured before the arm settled is not used.
+        let captured_moving = h.now_ns;
+        h.now_ns += FRAME_NS;
+        h.planner.on_arm_state(&home_state(h.now_ns)).unwrap();
+        let old = track_list(91, captured_moving, &tracks);
+        assert_eq!(
+            h.planner.on_track_list(&old, h.now_ns).unwrap().verdict,
+            TrackVerdict::Ignored(IgnoreReason::CapturedBeforeSettled)
+        );
+        let mut flagged = track_list(92, h.now_ns + 1, &tracks);
+        flagged.frame_flags |= FRAME_FLAG_ARM_IN_MOTION;
+        assert_eq!(
+            h.planner.on_track_list(&flagged, h.now_ns).unwrap().verdict,
+            TrackVerdict::Ignored(IgnoreReason::ArmInMotion)
+        );
+        // A fresh frame at home: planning goes on with the next target.
+        let p2 = h.expect_pick(&tracks);
+        assert_eq!(p2.request.track_id, 2);
+        assert_eq!(p2.order_index, 2);
+    }
+
+    #[test]
+    fn an_unhealthy_arm_blocks_planning() {
+        let mut h = Harness::new(settings());
+        h.now_ns += FRAME_NS;
+        let faulted = arm_state(
+            h.now_ns,
+            &home_base_T_tool(),
+            READY | ARM_FLAG_FAULTED,
+            PickPhase::Idle,
+        );
+        h.planner.on_arm_state(&faulted).unwrap();
+        let l = track_list(1, h.now_ns, &[track(1, [0.0, 0.0, 400.0], true)]);
+        assert_eq!(
+            h.planner.on_track_list(&l, h.now_ns).unwrap().verdict,
+            TrackVerdict::Ignored(IgnoreReason::ArmNotReady)
+        );
+        let no_effector = arm_state(
+            h.now_ns,
+            &home_base_T_tool(),
+            READY & !ARM_FLAG_EFFECTOR_OK,
+            PickPhase::Idle,
+        );
+        h.planner.on_arm_state(&no_effector).unwrap();
+        assert!(!h.planner.arm_ready());
+        // Idle and healthy but 10 mm from the initial pose.
+        let off = home_base_T_tool() * Isometry3::translation(10.0, 0.0, 0.0);
+        h.planner
+            .on_arm_state(&arm_state(h.now_ns, &off, READY, PickPhase::Idle))
+            .unwrap();
+        assert!(!h.planner.arm_ready());
+    }
+
+    #[test]
+    fn no_pose_near_the_capture_time_means_no_use() {
+        let mut h = Harness::new(settings());
+        // The only arm state is from 1 s before the frame.
+        let l = track_list(1, h.now_ns + 1_000_000_000, &[track(1, [0.0, 0.0, 400.0], true)]);
+        assert_eq!(
+            h.planner.on_track_list(&l, h.now_ns).unwrap().verdict,
+            TrackVerdict::Ignored(IgnoreReason::NoPose)
+        );
+    }
+
+    #[test]
+    fn picked_and_failed_targets_are_frozen_by_id_and_position() {
+        let mut h = Harness::new(settings());
+        let a = [0.0, 0.0, 400.0];
+        let b = [100.0, 0.0, 450.0];
+        let p = h.expect_pick(&[track(1, a, true), track(2, b, true)]);
+        let s = h.finish(&p, PickOutcome::Failed);
+        assert_eq!(s.freeze.map(|f| f.reason), Some(FreezeReason::Failed));
+        // The failed fruit is still there, tracked under its old id: never again.
+        let p = h.expect_pick(&[track(1, a, true), track(2, b, true)]);
+        assert_eq!(p.request.track_id, 2);
+        h.finish(&p, PickOutcome::Success);
+        // Tracking restarted: new ids at nearly the same places inherit the freezes.
+        let moved_a = [a[0] + 4.0, a[1] - 3.0, a[2] + 5.0];
+        let r = h.frame(&[track(1 << 32 | 1, moved_a, true), track(1 << 32 | 2, b, true)]);
+        assert_eq!(r.inherited.len(), 2);
+        assert!(r.inherited.iter().all(|f| f.reason == FreezeReason::Inherited));
+        assert!(matches!(r.verdict, TrackVerdict::NoCandidate { .. }));
+        // An inherited id stays frozen even after drifting out of the radius.
+        let far = [a[0] + 60.0, a[1], a[2]];
+        let r = h.frame(&[track(1 << 32 | 1, far, true)]);
+        assert!(r.inherited.is_empty());
+        assert!(matches!(r.verdict, TrackVerdict::NoCandidate { .. }));
+        // A genuinely new fruit outside the radius is a candidate.
+        let p = h.expect_pick(&[track(1 << 32 | 3, [0.0, 100.0, 400.0], true)]);
+        assert_eq!(p.request.track_id, 1 << 32 | 3);
+    }
+
+    #[test]
+    fn aborted_targets_are_retried_once_then_frozen() {
+        let mut h = Harness::new(settings());
+        let t = [track(1, [0.0, 0.0, 400.0], true)];
+        let p = h.expect_pick(&t);
+        let s = h.finish(&p, PickOutcome::Aborted);
+        assert_eq!((s.freeze, s.interruptions), (None, 1));
+        let p = h.expect_pick(&t);
+        assert_eq!(p.earlier_interruptions, 1);
+        let s = h.finish(&p, PickOutcome::Refused);
+        assert_eq!(s.freeze.map(|f| f.reason), Some(FreezeReason::RetriesExhausted));
+        assert!(matches!(h.frame(&t).verdict, TrackVerdict::NoCandidate { .. }));
+
+        let mut s = settings();
+        s.aborted_retries = 0;
+        let mut h = Harness::new(s);
+        let p = h.expect_pick(&t);
+        let s = h.finish(&p, PickOutcome::Aborted);
+        assert_eq!(s.freeze.map(|f| f.reason), Some(FreezeReason::RetriesExhausted));
+    }
+
+    #[test]
+    fn the_retry_budget_survives_a_restart_from_memory() {
+        let cam = [0.0, 0.0, 400.0];
+        let memory = PlannerMemory {
+            frozen: vec![],
+            interrupted: vec![(77, base_point_of(&cam))],
+            attempts: 5,
+        };
+        let mut h = Harness::with_memory(settings(), memory);
+        // Renumbered track at the aborted target: one retry left, and it is this one.
+        let p = h.expect_pick(&[track(1 << 33 | 1, cam, true)]);
+        assert_eq!((p.earlier_interruptions, p.order_index), (1, 6));
+        let s = h.finish(&p, PickOutcome::Aborted);
+        assert_eq!(s.freeze.map(|f| f.reason), Some(FreezeReason::RetriesExhausted));
+    }
+
+    #[test]
+    fn complete_after_twenty_frames_without_a_candidate() {
+        let mut h = Harness::new(settings());
+        let unstable = [track(1, [0.0, 0.0, 400.0], false)];
+        for i in 1..20 {
+            assert_eq!(
+                h.frame(&unstable).verdict,
+                TrackVerdict::NoCandidate {
+                    frames_without_target: i,
+                    unreachable: 0
+                }
+            );
+        }
+        // A candidate resets the count...
+        let p = h.expect_pick(&[track(2, [0.0, 0.0, 400.0], true)]);
+        h.finish(&p, PickOutcome::Success);
+        // ... ignored lists do not count ...
+        h.planner.on_arm_state(&moving_state(h.now_ns + 1)).unwrap();
+        let l = track_list(500, h.now_ns + 2, &[]);
+        assert!(matches!(
+            h.planner.on_track_list(&l, h.now_ns).unwrap().verdict,
+            TrackVerdict::Ignored(_)
+        ));
+        for _ in 1..20 {
+            assert!(matches!(h.frame(&[]).verdict, TrackVerdict::NoCandidate { .. }));
+        }
+        assert_eq!(
+            h.frame(&[]).verdict,
+            TrackVerdict::Complete {
+                frames_without_target: 20
+            }
+        );
+        assert!(h.planner.is_complete());
+        assert_eq!(
+            h.frame(&[track(3, [0.0, 0.0, 400.0], true)]).verdict,
+            TrackVerdict::Ignored(IgnoreReason::Complete)
+        );
+    }
+
+    #[test]
+    fn unreachable_targets_are_never_requested() {
+        let mut h = Harness::new(settings());
+        // 900 mm deep from the initial pose is y = 1240 in the base frame, beyond the box.
+        let r = h.frame(&[track(1, [0.0, 0.0, 900.0], true)]);
+        assert_eq!(
+            r.verdict,
+            TrackVerdict::NoCandidate {
+                frames_without_target: 1,
+                unreachable: 1
+            }
+        );
+    }
+
+    #[test]
+    fn mismatched_results_and_commits_are_errors_without_effect() {
+        let mut h = Harness::new(settings());
+        let p = h.expect_pick(&[track(1, [0.0, 0.0, 400.0], true)]);
+        let mut other = p.request;
+        other.request_id += 1;
+        let e = h
+            .planner
+            .on_pick_result(&pick_result(&other, PickOutcome::Success, ""), h.now_ns)
+            .unwrap_err();
+        assert!(matches!(e, PlannerError::UnexpectedResult { .. }));
+        assert!(matches!(h.planner.state(), PlannerState::PickOutstanding { .. }));
+        assert!(h.planner.outcome_committed(p.request.request_id).is_err());
+        let mut bad = pick_result(&p.request, PickOutcome::Success, "");
+        bad.outcome = 42;
+        assert!(matches!(
+            h.planner.on_pick_result(&bad, h.now_ns),
+            Err(PlannerError::Rejected { .. })
+        ));
+        let s = h
+            .planner
+            .on_pick_result(&pick_result(&p.request, PickOutcome::Success, ""), h.now_ns)
+            .unwrap();
+        assert!(h.planner.outcome_committed(s.request_id + 1).is_err());
+        h.planner.outcome_committed(s.request_id).unwrap();
+        assert_eq!(h.planner.state(), PlannerState::Idle);
+    }
+
+    #[test]
+    fn a_pick_without_result_times_out_as_aborted() {
+        let mut h = Harness::new(settings());
+        let p = h.expect_pick(&[track(1, [0.0, 0.0, 400.0], true)]);
+        assert_eq!(h.planner.on_tick(h.now_ns + 1_000_000_000), None);
+        let s = h.planner.on_tick(h.now_ns + 121_000_000_000).expect("timed out");
+        assert_eq!(s.outcome, PickOutcome::Aborted);
+        assert_eq!(s.request_id, p.request.request_id);
+        assert!(s.reason.contains("120000 ms"), "{}", s.reason);
+        // A late result is refused: the attempt is already settled.
+        assert!(h
+            .planner
+            .on_pick_result(&pick_result(&p.request, PickOutcome::Success, ""), h.now_ns)
+            .is_err());
+    }
+
+    #[test]
+    fn hostile_samples_are_rejected() {
+        let mut h = Harness::new(settings());
+        let mut a = home_state(h.now_ns);
+        a.base_T_tool[0] = f64::NAN;
+        assert!(h.planner.on_arm_state(&a).is_err());
+        let mut l = track_list(1, h.now_ns, &[track(1, [0.0, 0.0, 400.0], true)]);
+        l.count = 1000;
+        assert!(h.planner.on_track_list(&l, h.now_ns).is_err());
+        assert_eq!(h.planner.counters().rejected, 2);
+    }
+
+    fn arb_track() -> impl proptest::strategy::Strategy<Value = (Track, bool)> {
+        use proptest::prelude::*;
+        // Depths from a small set so that ties happen; lateral positions likewise.
+        (
+            prop::sample::select(vec![300.0, 350.0, 350.0, 400.0, 420.0, 500.0, 580.0]),
+            prop::sample::select(vec![-120.0, -40.0, 0.0, 40.0, 120.0]),
+            prop::sample::select(vec![-100.0, 0.0, 100.0]),
+            any::<bool>(),
+            prop::bool::weighted(0.85),
+            prop::bool::weighted(0.15),
+        )
+            .prop_map(|(z, x, y, stable, tracked, frozen)| {
+                let mut t = track(0, [x, y, z], stable);
+                if !tracked {
+                    t.state = TrackState::Missing as u32;
+                }
+                (t, frozen)
+            })
+    }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(256))]
+
+        /// Every pick is the depth-first minimum of the stable, tracked, unfrozen candidates
+        /// of its frame, and a static scene is harvested in non-decreasing depth, each
+        /// candidate once.
+        #[test]
+        fn order_is_depth_first_among_stable_candidates(
+            tracks in proptest::collection::vec(arb_track(), 0..12),
+        ) {
+            let mut list: Vec<Track> = Vec::new();
+            let mut memory = PlannerMemory::default();
+            for (i, (mut t, frozen)) in tracks.into_iter().enumerate() {
+                t.track_id = 100 + i as u64;
+                if frozen {
+                    memory.frozen.push(FrozenTarget {
+                        track_id: t.track_id,
+                        // Far away, so that only the id matches.
+                        position_base_mm: [5000.0, 5000.0, 5000.0],
+                        reason: FreezeReason::Failed,
+                    });
+                }
+                list.push(t);
+            }
+            let frozen_ids: Vec<u64> = memory.frozen.iter().map(|f| f.track_id).collect();
+            let mut eligible: Vec<Candidate> = list
+                .iter()
+                .filter(|t| t.is_stable() && t.state == TrackState::Tracked as u32)
+                .filter(|t| !frozen_ids.contains(&t.track_id))
+                .map(|t| {
+                    let camera_mm = t.point_smoothed_camera_mm.map(f64::from);
+                    Candidate { track_id: t.track_id, camera_mm, base_mm: base_point_of(&camera_mm) }
+                })
+                .filter(|c| settings().in_workspace(&c.base_mm))
+                .collect();
+            // Two tracks at one spot: the second inherits the first's freeze once it is picked.
+            let mut h = Harness::with_memory(settings(), memory);
+            let mut picked_depths = Vec::new();
+            for _ in 0..(eligible.len() + 25) {
+                match h.frame(&list).verdict {
+                    TrackVerdict::Pick(p) => {
+                        let min_z = eligible.iter().map(|c| c.camera_mm[2]).fold(f64::INFINITY, f64::min);
+                        proptest::prop_assert!((p.camera_point_mm[2] - min_z).abs() < 1e-9,
+                            "picked z {} but {} was available", p.camera_point_mm[2], min_z);
+                        let best = eligible.iter().min_by(|a, b| compare_candidates(PickOrder::DepthFirst, a, b)).unwrap();
+                        proptest::prop_assert_eq!(p.request.track_id, best.track_id);
+                        picked_depths.push(p.camera_point_mm[2]);
+                        let s = h.finish(&p, PickOutcome::Success);
+                        // Drop the picked one and every candidate that inherits its freeze.
+                        let at = s.freeze.unwrap().position_base_mm;
+                        eligible.retain(|c| c.track_id != p.request.track_id
+                            && crate::freeze::distance_mm(&c.base_mm, &at) > h.planner.settings().freeze_radius_mm);
+                    }
+                    TrackVerdict::NoCandidate { .. } => proptest::prop_assert!(eligible.is_empty()),
+                    TrackVerdict::Complete { .. } => break,
+                    TrackVerdict::Ignored(why) => proptest::prop_assert!(false, "ignored: {:?}", why),
+                }
+            }
+            proptest::prop_assert!(h.planner.is_complete());
+            proptest::prop_assert!(eligible.is_empty());
+            proptest::prop_assert!(picked_depths.windows(2).all(|w| w[0] <= w[1]), "{:?}", picked_depths);
+        }
+    }
+}
