@@ -3,6 +3,7 @@
 //! Everything here is plain library code without IPC; `main.rs` wires it to the services.
 
 pub mod freeze;
+pub mod harvest_log;
 pub mod planner;
 pub mod pose;
 
