@@ -4,6 +4,7 @@
 
 pub mod freeze;
 pub mod harvest_log;
+pub mod log_cli;
 pub mod planner;
 pub mod pose;
 
