@@ -3,6 +3,8 @@
 //! Everything here is plain library code without IPC; `main.rs` wires it to the services.
 
 pub mod freeze;
+pub mod hand_eye;
+pub mod hand_eye_sim;
 pub mod harvest_log;
 pub mod log_cli;
 pub mod planner;
