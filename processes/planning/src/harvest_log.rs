@@ -577,9 +577,9 @@ impl HarvestLog {
         Ok(())
     }
 
-    /// Records freezes that new tracks inherited.
-    pub fn record_inherited(&mut self, run_id: i64, inherited: &[FrozenTarget]) -> Result<(), LogError> {
-        if inherited.is_empty() {
+    /// Records freezes not caused by an outcome (inherited, or retries used up by restarts).
+    pub fn record_freezes(&mut self, run_id: i64, freezes: &[FrozenTarget]) -> Result<(), LogError> {
+        if freezes.is_empty() {
             return Ok(());
         }
         let path = self.path.clone();
@@ -589,7 +589,7 @@ impl HarvestLog {
         };
         let now = unix_ms();
         let tx = self.conn.transaction().map_err(e)?;
-        for f in inherited {
+        for f in freezes {
             insert_frozen(&tx, run_id, f, None, now).map_err(e)?;
         }
         tx.commit().map_err(e)?;
@@ -917,7 +917,7 @@ mod tests {
         log.record_request(s1.run_id, &b).unwrap();
         log.record_outcome(s1.run_id, &settlement(&b, PickOutcome::Aborted, None))
             .unwrap();
-        log.record_inherited(
+        log.record_freezes(
             s1.run_id,
             &[FrozenTarget {
                 track_id: 99,

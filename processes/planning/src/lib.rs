@@ -9,6 +9,7 @@ pub mod harvest_log;
 pub mod log_cli;
 pub mod planner;
 pub mod pose;
+pub mod session;
 
 #[cfg(test)]
 pub(crate) mod testkit;

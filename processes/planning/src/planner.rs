@@ -218,11 +218,12 @@ pub enum TrackVerdict {
     },
 }
 
-/// A verdict plus the freezes new tracks inherited in this list (persist them).
+/// A verdict plus the freezes this list caused (persist them): new tracks that inherited a
+/// freeze, and targets whose retry budget a restart of planning used up.
 #[derive(Debug, Clone, PartialEq)]
 pub struct TrackReport {
     pub verdict: TrackVerdict,
-    pub inherited: Vec<FrozenTarget>,
+    pub new_freezes: Vec<FrozenTarget>,
 }
 
 /// How a pick ended, to be committed to the harvest log before the next pick.
@@ -431,7 +432,7 @@ impl Planner {
         }
         TrackReport {
             verdict: TrackVerdict::Ignored(why),
-            inherited: Vec::new(),
+            new_freezes: Vec::new(),
         }
     }
 
@@ -465,7 +466,7 @@ impl Planner {
         };
         self.counters.lists_evaluated += 1;
 
-        let mut inherited = Vec::new();
+        let mut new_freezes = Vec::new();
         let mut candidates = Vec::new();
         let mut unreachable = 0u32;
         for t in list.as_slice() {
@@ -484,10 +485,22 @@ impl Planner {
                     };
                     self.frozen.freeze(f);
                     self.counters.inherited_freezes += 1;
-                    inherited.push(f);
+                    new_freezes.push(f);
                     continue;
                 }
                 FreezeMatch::NotFrozen => {}
+            }
+            // Attempts a restart of planning closed as aborted count too, but nobody froze the
+            // target when the budget ran out that way: do it now.
+            if self.retries.interrupted(t.track_id, &base_mm) > self.settings.aborted_retries {
+                let f = FrozenTarget {
+                    track_id: t.track_id,
+                    position_base_mm: base_mm,
+                    reason: FreezeReason::RetriesExhausted,
+                };
+                self.frozen.freeze(f);
+                new_freezes.push(f);
+                continue;
             }
             if !t.is_stable() {
                 continue;
@@ -521,7 +534,7 @@ impl Planner {
                     unreachable,
                 }
             };
-            return Ok(TrackReport { verdict, inherited });
+            return Ok(TrackReport { verdict, new_freezes });
         };
 
         self.frames_without_target = 0;
@@ -550,7 +563,7 @@ impl Planner {
         };
         Ok(TrackReport {
             verdict: TrackVerdict::Pick(plan),
-            inherited,
+            new_freezes,
         })
     }
 
@@ -903,13 +916,13 @@ mod tests {
         // Tracking restarted: new ids at nearly the same places inherit the freezes.
         let moved_a = [a[0] + 4.0, a[1] - 3.0, a[2] + 5.0];
         let r = h.frame(&[track(1 << 32 | 1, moved_a, true), track(1 << 32 | 2, b, true)]);
-        assert_eq!(r.inherited.len(), 2);
-        assert!(r.inherited.iter().all(|f| f.reason == FreezeReason::Inherited));
+        assert_eq!(r.new_freezes.len(), 2);
+        assert!(r.new_freezes.iter().all(|f| f.reason == FreezeReason::Inherited));
         assert!(matches!(r.verdict, TrackVerdict::NoCandidate { .. }));
         // An inherited id stays frozen even after drifting out of the radius.
         let far = [a[0] + 60.0, a[1], a[2]];
         let r = h.frame(&[track(1 << 32 | 1, far, true)]);
-        assert!(r.inherited.is_empty());
+        assert!(r.new_freezes.is_empty());
         assert!(matches!(r.verdict, TrackVerdict::NoCandidate { .. }));
         // A genuinely new fruit outside the radius is a candidate.
         let p = h.expect_pick(&[track(1 << 32 | 3, [0.0, 100.0, 400.0], true)]);
@@ -951,6 +964,26 @@ mod tests {
         assert_eq!((p.earlier_interruptions, p.order_index), (1, 6));
         let s = h.finish(&p, PickOutcome::Aborted);
         assert_eq!(s.freeze.map(|f| f.reason), Some(FreezeReason::RetriesExhausted));
+    }
+
+    #[test]
+    fn a_budget_used_up_by_restarts_freezes_the_target() {
+        // Two attempts closed as aborted by planning restarts; nobody froze the target.
+        let cam = [0.0, 0.0, 400.0];
+        let memory = PlannerMemory {
+            frozen: vec![],
+            interrupted: vec![(77, base_point_of(&cam)), (78, base_point_of(&cam))],
+            attempts: 2,
+        };
+        let mut h = Harness::with_memory(settings(), memory);
+        let r = h.frame(&[track(1 << 33 | 1, cam, true)]);
+        assert!(matches!(r.verdict, TrackVerdict::NoCandidate { .. }), "{r:?}");
+        assert_eq!(r.new_freezes.len(), 1);
+        assert_eq!(r.new_freezes[0].reason, FreezeReason::RetriesExhausted);
+        assert!(
+            h.frame(&[track(1 << 33 | 1, cam, true)]).new_freezes.is_empty(),
+            "once"
+        );
     }
 
     #[test]
