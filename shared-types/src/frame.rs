@@ -122,6 +122,14 @@ pub struct FrameHeader {
     pub base_T_camera: Transform4,
 }
 
+impl Default for FrameHeader {
+    fn default() -> Self {
+        let mut h = Self::zeroed();
+        h.format_version = FORMAT_VERSION;
+        h
+    }
+}
+
 impl FrameHeader {
     /// Bytes of the color plane.
     pub fn color_bytes(&self) -> usize {
@@ -254,7 +262,8 @@ mod tests {
     #[test]
     fn hostile_headers_are_rejected_with_reasons() {
         let n = DEFAULT_FRAME_PAYLOAD_BYTES;
-        let cases: Vec<(Box<dyn Fn(&mut FrameHeader)>, usize, RejectReason)> = vec![
+        type Mutation = Box<dyn Fn(&mut FrameHeader)>;
+        let cases: Vec<(Mutation, usize, RejectReason)> = vec![
             (
                 Box::new(|h| h.format_version = 99),
                 n,

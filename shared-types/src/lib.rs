@@ -7,9 +7,11 @@
 //! panic a stage.
 
 pub mod frame;
+pub mod ipc;
 pub mod messages;
 pub mod reject;
 pub mod services;
+pub mod stage;
 pub mod time;
 
 pub use frame::*;
@@ -60,4 +62,9 @@ pub fn validate_transform(t: &Transform4) -> Result<(), RejectReason> {
         }
     }
     Ok(())
+}
+
+/// An all-zero value of a plain-old-data message (for filling fixed arrays).
+pub fn bytemuck_zeroed<T: bytemuck::Zeroable>() -> T {
+    T::zeroed()
 }
