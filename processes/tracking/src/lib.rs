@@ -1,7 +1,20 @@
 //! Tracking stage: association, Kalman filter, 3D filtering (paper 2.4, Algorithm 1).
 //!
-//! Plain library code on slices and structs, no IPC.
+//! Plain library code on slices and structs, no IPC: the `pepper-tracking` process feeds it
+//! detection lists and depth planes, the offline tracker feeds it MOTChallenge files.
+//!
+//! - [`kalman`]: the constant-velocity filter of a box center.
+//! - [`assoc`]: IoU, the cost matrix and the global assignment.
+//! - [`tracker`]: Algorithm 1, the track lifecycle and the wire form of tracks.
+//! - [`camera`], [`depth`], [`point`]: back-projection, median depth, the 3D filter chain.
+//! - [`ids`]: track ids unique across restarts.
 
 pub mod assoc;
+pub mod camera;
+pub mod depth;
 pub mod ids;
 pub mod kalman;
+pub mod point;
+pub mod tracker;
+
+pub use tracker::{StepStats, TrackEntry, Tracker, TrackerError};
