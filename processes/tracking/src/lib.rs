@@ -8,13 +8,19 @@
 //! - [`tracker`]: Algorithm 1, the track lifecycle and the wire form of tracks.
 //! - [`camera`], [`depth`], [`point`]: back-projection, median depth, the 3D filter chain.
 //! - [`ids`]: track ids unique across restarts.
+//! - [`mot`], [`offline`], [`cli`]: MOTChallenge files and `pepper track` ([`cli::TrackArgs`],
+//!   [`cli::run_track`]).
 
 pub mod assoc;
 pub mod camera;
+pub mod cli;
 pub mod depth;
 pub mod ids;
 pub mod kalman;
+pub mod mot;
+pub mod offline;
 pub mod point;
 pub mod tracker;
 
+pub use cli::{run_track, TrackArgs};
 pub use tracker::{StepStats, TrackEntry, Tracker, TrackerError};

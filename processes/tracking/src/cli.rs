@@ -1,0 +1,144 @@
+//! `pepper track`: the offline tracker on MOTChallenge files.
+
+use crate::mot::{read_mot, write_file};
+use crate::offline::{format_results, track_mot_rows};
+use anyhow::Context as _;
+use pepper_config::{TrackingConfig, TrackingPreset};
+use std::path::{Path, PathBuf};
+
+/// Track MOTChallenge detections and write MOTChallenge results (image plane only).
+#[derive(Debug, Clone, clap::Args)]
+pub struct TrackArgs {
+    /// Detections in the MOTChallenge det format (frame,-1,x,y,w,h,conf,...; 1-based frames).
+    #[arg(long, value_name = "FILE")]
+    pub det: PathBuf,
+    /// Where to write the results (frame,id,x,y,w,h,conf,-1,-1,-1).
+    #[arg(long, value_name = "FILE")]
+    pub out: PathBuf,
+    /// Associate by IoU alone (the paper's baseline).
+    #[arg(long)]
+    pub iou_only: bool,
+    /// Take the [tracking] section of this configuration file.
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// Use a named preset ("default" or "paper") instead of a configuration file.
+    #[arg(long, value_name = "NAME", conflicts_with = "config")]
+    pub preset: Option<TrackingPreset>,
+    /// Ignore detections below this confidence (as written in the file).
+    #[arg(long, value_name = "CONF")]
+    pub min_confidence: Option<f64>,
+}
+
+/// The tracking section from a config file, or a preset, or the default preset.
+pub fn tracking_config(
+    config: Option<&Path>,
+    preset: Option<TrackingPreset>,
+) -> anyhow::Result<TrackingConfig> {
+    match (config, preset) {
+        (Some(_), Some(_)) => anyhow::bail!("give either a configuration file or a preset, not both"),
+        (Some(path), None) => Ok(pepper_config::load(path)?.tracking),
+        (None, Some(p)) => Ok(TrackingConfig::preset(p)),
+        (None, None) => Ok(TrackingConfig::default()),
+    }
+}
+
+/// Runs `pepper track`.
+pub fn run_track(args: &TrackArgs) -> anyhow::Result<()> {
+    let mut cfg = tracking_config(args.config.as_deref(), args.preset)?;
+    if args.iou_only {
+        cfg.iou_only = true;
+    }
+    if let Some(m) = args.min_confidence {
+        anyhow::ensure!(m.is_finite(), "--min-confidence must be a finite number; got {m}");
+    }
+    let rows = read_mot(&args.det)?;
+    let (out, summary) = track_mot_rows(&rows, &cfg, args.min_confidence)
+        .with_context(|| format!("tracking {}", args.det.display()))?;
+    write_file(&args.out, &format_results(&out))?;
+    eprintln!(
+        "tracked {} frames, {} detections ({} below --min-confidence, {} malformed): {} tracks, {} result rows -> {} (preset {}{})",
+        summary.frames,
+        summary.detections,
+        summary.detections_filtered,
+        summary.detections_rejected,
+        summary.tracks_born,
+        summary.result_rows,
+        args.out.display(),
+        cfg.preset,
+        if cfg.iou_only { ", IoU only" } else { "" },
+    );
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(Debug, Parser)]
+    struct Cli {
+        #[command(flatten)]
+        track: TrackArgs,
+    }
+
+    fn tmp(name: &str) -> PathBuf {
+        let d = std::env::temp_dir().join(format!("pepper-tracking-cli-{}", std::process::id()));
+        std::fs::create_dir_all(&d).expect("tmp dir");
+        d.join(name)
+    }
+
+    #[test]
+    fn parses_flags_and_refuses_config_with_preset() {
+        let c = Cli::try_parse_from([
+            "t",
+            "--det",
+            "d.txt",
+            "--out",
+            "r.txt",
+            "--iou-only",
+            "--preset",
+            "paper",
+        ])
+        .expect("parses");
+        assert!(c.track.iou_only);
+        assert_eq!(c.track.preset, Some(TrackingPreset::Paper));
+        assert!(Cli::try_parse_from(["t", "--det", "d", "--out", "r", "--preset", "fast"]).is_err());
+        assert!(Cli::try_parse_from([
+            "t", "--det", "d", "--out", "r", "--preset", "paper", "--config", "c.toml"
+        ])
+        .is_err());
+        assert!(Cli::try_parse_from(["t", "--out", "r"]).is_err());
+    }
+
+    #[test]
+    fn runs_end_to_end_on_files() {
+        let det = tmp("det.txt");
+        let out = tmp("res.txt");
+        let mut text = String::new();
+        for f in 1..=10 {
+            text += &format!("{f},-1,{},10,20,20,0.9\n", 10 + f);
+        }
+        std::fs::write(&det, text).expect("write");
+        let args = TrackArgs {
+            det: det.clone(),
+            out: out.clone(),
+            iou_only: false,
+            config: None,
+            preset: Some(TrackingPreset::Paper),
+            min_confidence: None,
+        };
+        run_track(&args).expect("runs");
+        let res = std::fs::read_to_string(&out).expect("written");
+        assert_eq!(res.lines().count(), 10);
+        // A malformed file fails with its line number.
+        std::fs::write(&det, "1,-1,1,1,1,1\n2,-1,x\n").expect("write");
+        let e = run_track(&args).expect_err("malformed");
+        assert!(format!("{e:#}").contains("det.txt:2:"), "{e:#}");
+        // A config file's tracking section is used.
+        let cfg = tmp("c.toml");
+        std::fs::write(&cfg, "[tracking]\npreset = \"paper\"\nsmoothing_alpha = 7\n").expect("write");
+        let e = tracking_config(Some(&cfg), None).expect_err("invalid");
+        assert!(format!("{e:#}").contains("tracking.smoothing_alpha"), "{e:#}");
+        let _ = std::fs::remove_dir_all(det.parent().expect("dir"));
+    }
+}
