@@ -174,7 +174,9 @@ mod tests {
     fn empty_file_gives_paper_defaults() {
         let c = parse("").expect("defaults are valid");
         assert_eq!(c.tracking.smoothing_alpha, 0.7);
-        assert_eq!(c.tracking.iou_gate, 0.5);
+        // The default tracking preset lowers the IoU gate; the paper's 0.5 is preset "paper".
+        assert_eq!(c.tracking.iou_gate, 0.3);
+        assert_eq!(TrackingConfig::preset(TrackingPreset::Paper).iou_gate, 0.5);
         assert_eq!(c.tracking.mahalanobis_gate, 9.210);
         assert_eq!(c.tracking.lambda_iou, 0.7);
         assert_eq!(c.tracking.lambda_mahalanobis, 0.3);

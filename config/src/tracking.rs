@@ -3,8 +3,9 @@
 //! Values come from a named preset (`tracking.preset`), and any key written in the file
 //! overrides the preset's value for that key:
 //!
-//! - `default`: the paper's algorithm with a noise model that scales with the box (see
-//!   `docs/tracking.md`, "Beyond the paper"), a robust outlier rule and a predicted box for IoU.
+//! - `default`: the paper's algorithm with a noise model that scales with the box, IoU against
+//!   the predicted box with a gate of 0.3, a matching cascade, the Hampel outlier rule and
+//!   stability over 5 frames (see `docs/tracking.md`, "Beyond the paper").
 //! - `paper`: the paper's exact setting (section 2.4, Algorithm 1): fixed `Q = 0.01 I4`,
 //!   `R = I2`, IoU against the previous box, 3-sigma rejection, stability over two frames.
 //!
@@ -19,7 +20,7 @@ use std::str::FromStr;
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "lowercase")]
 pub enum TrackingPreset {
-    /// Box-size-scaled noise model, robust outlier rule, predicted IoU box.
+    /// Box-size-scaled noise, predicted IoU box, IoU gate 0.3, cascade, Hampel rule, K = 5.
     #[default]
     Default,
     /// The paper's exact values.
@@ -84,6 +85,19 @@ pub enum IouBox {
     Predicted,
 }
 
+/// In what order tracks compete for detections.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum AssociationOrder {
+    /// One assignment over all tracks (Algorithm 1 line 10).
+    Global,
+    /// One assignment per number of frames missing, most recently seen tracks first (the
+    /// matching cascade of DeepSORT): a coasting track's grown covariance shrinks its
+    /// Mahalanobis distance, so in one global assignment it can take the detection of a track
+    /// seen a frame ago.
+    Cascade,
+}
+
 /// How outliers are removed from a track's 3D history (paper Eqs. 22-24).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -125,6 +139,7 @@ pub struct TrackingConfig {
     pub lambda_mahalanobis: f64,
     pub mahalanobis_cost: MahalanobisCost,
     pub iou_box: IouBox,
+    pub association: AssociationOrder,
     /// Associate by IoU alone (the paper's baseline in Table 4).
     pub iou_only: bool,
     pub kalman: KalmanConfig,
@@ -162,6 +177,7 @@ impl TrackingConfig {
             lambda_mahalanobis: 0.3,
             mahalanobis_cost: MahalanobisCost::Distance,
             iou_box: IouBox::Last,
+            association: AssociationOrder::Global,
             iou_only: false,
             kalman: KalmanConfig {
                 noise_model: NoiseModel::Fixed,
@@ -188,7 +204,12 @@ impl TrackingConfig {
             TrackingPreset::Paper => paper,
             TrackingPreset::Default => Self {
                 preset: TrackingPreset::Default,
+                // The Mahalanobis gate guards against the false matches a low IoU gate lets
+                // through (paper Table 3); 0.5 loses tracks whenever boxes jitter by a few
+                // percent of their size (docs/tracking.md, "Beyond the paper").
+                iou_gate: 0.3,
                 iou_box: IouBox::Predicted,
+                association: AssociationOrder::Cascade,
                 kalman: KalmanConfig {
                     noise_model: NoiseModel::BoxHeight,
                     ..paper.kalman
@@ -274,6 +295,7 @@ struct TrackingConfigFile {
     lambda_mahalanobis: Option<f64>,
     mahalanobis_cost: Option<MahalanobisCost>,
     iou_box: Option<IouBox>,
+    association: Option<AssociationOrder>,
     iou_only: Option<bool>,
     #[serde(default)]
     kalman: KalmanConfigFile,
@@ -315,6 +337,7 @@ impl From<TrackingConfigFile> for TrackingConfig {
             lambda_mahalanobis: f.lambda_mahalanobis.unwrap_or(base.lambda_mahalanobis),
             mahalanobis_cost: f.mahalanobis_cost.unwrap_or(base.mahalanobis_cost),
             iou_box: f.iou_box.unwrap_or(base.iou_box),
+            association: f.association.unwrap_or(base.association),
             iou_only: f.iou_only.unwrap_or(base.iou_only),
             kalman: KalmanConfig {
                 noise_model: k.noise_model.unwrap_or(bk.noise_model),
@@ -361,6 +384,7 @@ mod tests {
         assert_eq!((c.iou_gate, c.mahalanobis_gate), (0.5, 9.210));
         assert_eq!((c.lambda_iou, c.lambda_mahalanobis), (0.7, 0.3));
         assert_eq!(c.iou_box, IouBox::Last);
+        assert_eq!(c.association, AssociationOrder::Global);
         assert_eq!(c.outlier_rejection, OutlierRejection::ThreeSigma);
         assert!(c.sample_missing_tracks);
         assert_eq!(
@@ -375,8 +399,11 @@ mod tests {
         assert_eq!(c, TrackingConfig::preset(TrackingPreset::Default));
         assert_eq!(c.kalman.noise_model, NoiseModel::BoxHeight);
         assert_eq!(c.iou_box, IouBox::Predicted);
-        // The paper's association constants are shared by both presets.
-        assert_eq!((c.iou_gate, c.mahalanobis_gate), (0.5, 9.210));
+        assert_eq!(c.association, AssociationOrder::Cascade);
+        assert_eq!(c.iou_gate, 0.3);
+        // The paper's other association constants are shared by both presets.
+        assert_eq!(c.mahalanobis_gate, 9.210);
+        assert_eq!((c.lambda_iou, c.lambda_mahalanobis), (0.7, 0.3));
     }
 
     #[test]
