@@ -357,3 +357,153 @@ impl<T: Message> MessageSubscriber<T> {
         wait_listener(&self.listener, timeout, &self.name)
     }
 }
+
+/// Requests one client may have in flight on a request-response service.
+pub const MAX_ACTIVE_REQUESTS_PER_CLIENT: usize = 2;
+
+type RequestService<Req, Resp> =
+    iceoryx2::service::port_factory::request_response::PortFactory<Svc, Req, (), Resp, ()>;
+
+/// Opens a request-response service (the pick service: planning is the client, hwio the one
+/// server). One place for its settings, which creator and opener must agree on.
+fn open_request_service<Req: Message, Resp: Message>(
+    node: &Node<Svc>,
+    name: &str,
+) -> Result<RequestService<Req, Resp>, IpcError> {
+    node.service_builder(&service_name(name)?)
+        .request_response::<Req, Resp>()
+        .max_servers(1)
+        .max_clients(2)
+        .max_active_requests_per_client(MAX_ACTIVE_REQUESTS_PER_CLIENT)
+        .max_response_buffer_size(2)
+        .open_or_create()
+        .map_err(|e| err("request-response service", name, e))
+}
+
+/// A request sent and not yet answered.
+pub type PendingRequest<Req, Resp> = iceoryx2::pending_response::PendingResponse<Svc, Req, (), Resp, ()>;
+/// A request received by a server, answered through it.
+pub type ActiveRequest<Req, Resp> = iceoryx2::active_request::ActiveRequest<Svc, Req, (), Resp, ()>;
+
+/// The client side of a request-response service. Responses are polled (no event service):
+/// the pick service carries one request every few seconds.
+pub struct RequestClient<Req: Message, Resp: Message> {
+    client: iceoryx2::port::client::Client<Svc, Req, (), Resp, ()>,
+    name: String,
+}
+
+impl<Req: Message, Resp: Message> RequestClient<Req, Resp> {
+    pub fn new(node: &Node<Svc>, name: &str) -> Result<Self, IpcError> {
+        let client = open_request_service::<Req, Resp>(node, name)?
+            .client_builder()
+            .create()
+            .map_err(|e| err("client", name, e))?;
+        Ok(Self {
+            client,
+            name: name.to_string(),
+        })
+    }
+
+    /// Sends a copy of `request`. Check `number_of_server_connections()` on the result: zero
+    /// means no server received it.
+    pub fn send(&self, request: &Req) -> Result<PendingRequest<Req, Resp>, IpcError> {
+        self.client
+            .send_copy(*request)
+            .map_err(|e| err("request send", &self.name, e))
+    }
+
+    /// The next response to `pending`, copied out of shared memory.
+    pub fn receive(&self, pending: &PendingRequest<Req, Resp>) -> Result<Option<Resp>, IpcError> {
+        match pending
+            .receive()
+            .map_err(|e| err("response receive", &self.name, e))?
+        {
+            Some(r) => Ok(Some(*r.payload())),
+            None => Ok(None),
+        }
+    }
+}
+
+/// The server side of a request-response service.
+pub struct RequestServer<Req: Message, Resp: Message> {
+    server: iceoryx2::port::server::Server<Svc, Req, (), Resp, ()>,
+    name: String,
+}
+
+impl<Req: Message, Resp: Message> RequestServer<Req, Resp> {
+    pub fn new(node: &Node<Svc>, name: &str) -> Result<Self, IpcError> {
+        let server = open_request_service::<Req, Resp>(node, name)?
+            .server_builder()
+            .create()
+            .map_err(|e| err("server", name, e))?;
+        Ok(Self {
+            server,
+            name: name.to_string(),
+        })
+    }
+
+    /// The next request, if any; its payload is `active.payload()` (copy it before use).
+    pub fn receive(&self) -> Result<Option<ActiveRequest<Req, Resp>>, IpcError> {
+        self.server
+            .receive()
+            .map_err(|e| err("request receive", &self.name, e))
+    }
+
+    /// Answers a request. Dropping `active` afterwards tells the client no more responses come.
+    pub fn respond(&self, active: &ActiveRequest<Req, Resp>, response: &Resp) -> Result<(), IpcError> {
+        active
+            .send_copy(*response)
+            .map_err(|e| err("response send", &self.name, e))
+    }
+}
+
+#[cfg(test)]
+mod request_response_tests {
+    use super::*;
+    use crate::{PickOutcome, PickRequest, PickResult, FORMAT_VERSION};
+    use bytemuck::Zeroable;
+
+    #[test]
+    fn pick_request_round_trip_and_server_loss() {
+        init_logging();
+        let name = crate::pick(&format!("rr{}", std::process::id()));
+        let node = create_named_node("rrtest").unwrap();
+        let client = RequestClient::<PickRequest, PickResult>::new(&node, &name).unwrap();
+        let server = RequestServer::<PickRequest, PickResult>::new(&node, &name).unwrap();
+        let req = PickRequest {
+            format_version: FORMAT_VERSION,
+            _pad: 0,
+            request_id: 42,
+            track_id: 7,
+            target_base_mm: [1.0, 2.0, 3.0],
+            requested_time_ns: 0,
+        };
+        let pending = client.send(&req).unwrap();
+        assert_eq!(pending.number_of_server_connections(), 1);
+        let active = server.receive().unwrap().expect("request arrives");
+        assert_eq!(*active.payload(), req);
+        assert_eq!(client.receive(&pending).unwrap(), None);
+        let mut res = PickResult::zeroed();
+        res.format_version = FORMAT_VERSION;
+        res.request_id = 42;
+        res.outcome = PickOutcome::Success as u32;
+        server.respond(&active, &res).unwrap();
+        assert_eq!(client.receive(&pending).unwrap(), Some(res));
+        drop(active);
+        assert!(!pending.is_connected(), "the server is done with it");
+
+        // A request whose server goes away unanswered is seen as disconnected. (Shadowing does
+        // not drop: release each pending request, or the client runs out of active requests.)
+        drop(pending);
+        let pending = client.send(&req).unwrap();
+        let active = server.receive().unwrap().expect("request arrives");
+        drop(active);
+        drop(server);
+        assert!(!pending.is_connected());
+        assert_eq!(client.receive(&pending).unwrap(), None);
+        // And with no server at all, nobody receives the request.
+        drop(pending);
+        let pending = client.send(&req).unwrap();
+        assert_eq!(pending.number_of_server_connections(), 0);
+    }
+}
