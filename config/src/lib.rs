@@ -12,6 +12,7 @@ mod error;
 mod inference;
 mod planning;
 mod sim;
+mod stage_args;
 mod supervisor;
 mod tracking;
 
@@ -22,6 +23,7 @@ pub use error::*;
 pub use inference::*;
 pub use planning::*;
 pub use sim::*;
+pub use stage_args::*;
 pub use supervisor::*;
 pub use tracking::*;
 
@@ -174,7 +176,9 @@ mod tests {
     fn empty_file_gives_paper_defaults() {
         let c = parse("").expect("defaults are valid");
         assert_eq!(c.tracking.smoothing_alpha, 0.7);
-        assert_eq!(c.tracking.iou_gate, 0.5);
+        // The default tracking preset lowers the IoU gate; the paper's 0.5 is preset "paper".
+        assert_eq!(c.tracking.iou_gate, 0.3);
+        assert_eq!(TrackingConfig::preset(TrackingPreset::Paper).iou_gate, 0.5);
         assert_eq!(c.tracking.mahalanobis_gate, 9.210);
         assert_eq!(c.tracking.lambda_iou, 0.7);
         assert_eq!(c.tracking.lambda_mahalanobis, 0.3);

@@ -1,1 +1,15 @@
-//! Planning stage: picking order, ID freeze, harvest log.
+//! Planning stage: picking order, ID freeze, harvest log, hand-eye calibration.
+//!
+//! Everything here is plain library code without IPC; `main.rs` wires it to the services.
+
+pub mod freeze;
+pub mod hand_eye;
+pub mod hand_eye_sim;
+pub mod harvest_log;
+pub mod log_cli;
+pub mod planner;
+pub mod pose;
+pub mod session;
+
+#[cfg(test)]
+pub(crate) mod testkit;

@@ -6,9 +6,11 @@
 //! - [`noise`]: the D435i depth noise model.
 //! - [`truth`]: per-frame ground truth (junction boxes, 3D points, occlusion).
 //! - [`cli`]: `pepper sim dataset | sequence | snapshot`.
+//! - [`emulators`]: the FR5 controller, the STM32 effector board and harvest physics.
 
 pub mod camera;
 pub mod cli;
+pub mod emulators;
 mod gen;
 pub mod light;
 pub mod math;
