@@ -47,6 +47,11 @@ enum Command {
         #[command(subcommand)]
         command: ConfigCommand,
     },
+    /// The simulated field: detection datasets, tracking sequences, snapshots.
+    Sim {
+        #[command(subcommand)]
+        command: pepper_sim::cli::SimCommand,
+    },
 }
 
 #[derive(Subcommand)]
@@ -112,6 +117,13 @@ fn main() -> ExitCode {
                 }
             }
         }
+        Command::Sim { command } => match pepper_sim::cli::run_sim_command(command) {
+            Ok(()) => ExitCode::SUCCESS,
+            Err(e) => {
+                eprintln!("pepper sim: {e:#}");
+                ExitCode::FAILURE
+            }
+        },
         Command::Run { config, duration_s } => {
             let cfg = match pepper_config::load(&config) {
                 Ok(c) => c,
