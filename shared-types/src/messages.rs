@@ -699,6 +699,77 @@ pub fn read_text(buf: &[u8]) -> String {
     String::from_utf8_lossy(&buf[..end]).into_owned()
 }
 
+/// Most fruit a simulated field may hold (the harvested bitmask and offsets are sized by it).
+pub const MAX_SIM_FRUIT: usize = 256;
+/// Most plants a simulated field may hold.
+pub const MAX_SIM_PLANTS: usize = 64;
+
+/// Sim-world flag: the arm is moving (the camera frame is taken in motion).
+pub const SIM_FLAG_ARM_IN_MOTION: u32 = 1 << 0;
+
+/// The simulated world's state, pepper-sim -> capture's `sim` backend only (never read by the
+/// pipeline: it holds the TRUE arm pose and which fruit are gone). Fruit ids are 1-based.
+#[derive(Debug, Clone, Copy, PartialEq, Pod, Zeroable, ZeroCopySend)]
+#[repr(C)]
+pub struct SimWorldState {
+    pub format_version: u32,
+    /// `SIM_FLAG_*` bits.
+    pub flags: u32,
+    /// Counts up with every state pepper-sim publishes.
+    pub sequence: u64,
+    /// The world clock (wind phase) when this state was published, ns since the world was made.
+    pub world_time_ns: u64,
+    /// CLOCK_MONOTONIC when the world clock read 0: a renderer takes world time as
+    /// `monotonic_ns - world_epoch_monotonic_ns`, so every process sees the same sway.
+    pub world_epoch_monotonic_ns: u64,
+    /// The seed the world was generated from; a renderer with another seed must not use this.
+    pub world_seed: u64,
+    /// Fruit and plants in the world (ids 1..=fruit_count).
+    pub fruit_count: u32,
+    pub plant_count: u32,
+    /// The arm's true flange pose from the arm emulator, mm.
+    pub base_T_tool: Transform4,
+    /// Bit `id - 1` set: fruit `id` was harvested and is gone.
+    pub harvested_mask: [u64; MAX_SIM_FRUIT / 64],
+    /// Fruit pushed by a pick (stays moved), base frame mm, index `id - 1`.
+    pub fruit_offset_mm: [[f32; 3]; MAX_SIM_FRUIT],
+    /// Plants moved by touch, base frame mm, index = plant index.
+    pub plant_offset_mm: [[f32; 3]; MAX_SIM_PLANTS],
+}
+
+impl SimWorldState {
+    pub fn is_harvested(&self, fruit_id: u32) -> bool {
+        let i = fruit_id as usize;
+        (1..=MAX_SIM_FRUIT).contains(&i) && self.harvested_mask[(i - 1) / 64] & (1u64 << ((i - 1) % 64)) != 0
+    }
+
+    /// Marks a fruit harvested; false when the id is outside the capacity.
+    pub fn set_harvested(&mut self, fruit_id: u32) -> bool {
+        let i = fruit_id as usize;
+        if !(1..=MAX_SIM_FRUIT).contains(&i) {
+            return false;
+        }
+        self.harvested_mask[(i - 1) / 64] |= 1u64 << ((i - 1) % 64);
+        true
+    }
+
+    pub fn validate(&self) -> Result<(), RejectReason> {
+        if self.format_version != FORMAT_VERSION {
+            return Err(RejectReason::WrongFormatVersion);
+        }
+        if self.fruit_count as usize > MAX_SIM_FRUIT || self.plant_count as usize > MAX_SIM_PLANTS {
+            return Err(RejectReason::CountOverCapacity);
+        }
+        let offsets = self.fruit_offset_mm.iter().chain(self.plant_offset_mm.iter());
+        for o in offsets {
+            if !all_finite_f32(o) {
+                return Err(RejectReason::NonFinite);
+            }
+        }
+        validate_transform(&self.base_T_tool)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -854,5 +925,24 @@ mod tests {
             let s: StageStats = bytemuck::pod_read_unaligned(&seed[..core::mem::size_of::<StageStats>()]);
             let _ = s.validate();
         }
+    }
+
+    #[test]
+    fn sim_world_state_mask_and_validation() {
+        let mut s = SimWorldState::zeroed();
+        s.format_version = FORMAT_VERSION;
+        s.base_T_tool = crate::IDENTITY_TRANSFORM;
+        assert_eq!(s.validate(), Ok(()));
+        assert!(s.set_harvested(1) && s.set_harvested(256));
+        assert!(!s.set_harvested(0) && !s.set_harvested(257));
+        assert!(s.is_harvested(1) && s.is_harvested(256) && !s.is_harvested(2));
+        s.plant_offset_mm[3][1] = f32::NAN;
+        assert_eq!(s.validate(), Err(RejectReason::NonFinite));
+        s.plant_offset_mm[3][1] = 0.0;
+        s.fruit_count = 257;
+        assert_eq!(s.validate(), Err(RejectReason::CountOverCapacity));
+        s.fruit_count = 3;
+        s.format_version += 1;
+        assert_eq!(s.validate(), Err(RejectReason::WrongFormatVersion));
     }
 }

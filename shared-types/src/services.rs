@@ -33,6 +33,12 @@ pub fn safety(ns: &str) -> String {
     format!("pepper/{ns}/safety")
 }
 
+/// The simulated world's true state: pepper-sim -> capture's `sim` backend only. Ground truth:
+/// no pipeline stage may subscribe to it.
+pub fn sim_world(ns: &str) -> String {
+    format!("pepper/{ns}/sim/world")
+}
+
 /// Heartbeats of one stage (an event service with a deadline) and its payload twin.
 pub fn heartbeat(ns: &str, stage: StageId) -> String {
     format!("pepper/{ns}/heartbeat/{}", stage.name())
@@ -76,6 +82,7 @@ mod tests {
             arm_state(ns),
             pick(ns),
             safety(ns),
+            sim_world(ns),
         ];
         for s in StageId::ALL {
             all.push(heartbeat(ns, s));
