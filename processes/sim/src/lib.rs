@@ -13,6 +13,7 @@ pub mod cli;
 pub mod emulators;
 mod gen;
 pub mod light;
+pub mod live;
 pub mod math;
 pub mod noise;
 pub mod render;
