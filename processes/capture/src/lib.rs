@@ -6,6 +6,7 @@
 //! [`FrameMeta`] and publishes: no intermediate frame buffer on the hot path, and the same
 //! path for the synthetic pattern, the simulated world and the real camera.
 
+pub mod sim;
 pub mod synthetic;
 
 use pepper_config::{CameraBackend, Config};
@@ -97,9 +98,7 @@ pub trait FrameSource {
 pub fn open_source(config: &Config) -> Result<Box<dyn FrameSource>, CaptureError> {
     match config.camera.backend {
         CameraBackend::Synthetic => Ok(Box::new(synthetic::SyntheticSource::new(&config.camera))),
-        CameraBackend::Sim => Err(CaptureError::Unsupported(
-            "camera.backend = \"sim\" needs the simulated world, which this build does not have yet".into(),
-        )),
+        CameraBackend::Sim => Ok(Box::new(sim::SimSource::new(config, false)?)),
         CameraBackend::Realsense | CameraBackend::Bag => Err(CaptureError::Unsupported(format!(
             "camera.backend = {:?} needs the `realsense` cargo feature, which this build does not have",
             config.camera.backend
