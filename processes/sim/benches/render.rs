@@ -15,6 +15,15 @@ fn stats(mut ms: Vec<f64>) -> (f64, f64, f64) {
     (mean, ms[ms.len() / 2], ms[ms.len() * 95 / 100])
 }
 
+/// CPU time of this thread, ms: on a loaded machine wall time includes waiting for a core,
+/// thread CPU time is what one core spends on the frame.
+fn cpu_ms() -> f64 {
+    match nix::time::clock_gettime(nix::time::ClockId::CLOCK_THREAD_CPUTIME_ID) {
+        Ok(t) => t.tv_sec() as f64 * 1e3 + t.tv_nsec() as f64 * 1e-6,
+        Err(_) => 0.0,
+    }
+}
+
 fn report(name: &str, ms: Vec<f64>) {
     let (mean, p50, p95) = stats(ms);
     println!(
@@ -48,12 +57,14 @@ fn main() {
     cam.render_into(&world, &mut color, &mut depth);
 
     let mut full = Vec::new();
+    let mut full_cpu = Vec::new();
     let mut render_only = Vec::new();
     let mut noise_only = Vec::new();
     let mut tris = 0;
     for k in 0..frames {
         world.state.time_s = k as f64 / 30.0;
         let a = Instant::now();
+        let cpu0 = cpu_ms();
         let pose = world.state.base_T_camera();
         cam.renderer.render(&world, &pose, world.state.time_s, &mut color);
         let b = Instant::now();
@@ -70,13 +81,16 @@ fn main() {
         render_only.push((b - a).as_secs_f64() * 1e3);
         noise_only.push((c - b).as_secs_f64() * 1e3);
         full.push((c - a).as_secs_f64() * 1e3);
+        full_cpu.push(cpu_ms() - cpu0);
     }
     println!("swaying triangles drawn per frame: {tris}");
-    report("still camera: render + depth noise", full);
+    report("still camera: render + depth noise (wall)", full);
+    report("still camera: render + depth noise (thread CPU)", full_cpu);
     report("still camera: render (color, depth, ids)", render_only);
     report("depth noise model", noise_only);
 
     let mut moving = Vec::new();
+    let mut moving_cpu = Vec::new();
     let base = world.state.base_T_tool;
     for k in 0..frames {
         world.state.time_s = k as f64 / 30.0;
@@ -84,10 +98,13 @@ fn main() {
         let step = Pose::new(math::rot_z((0.05 * k as f64).to_radians()), [0.0, k as f64, 0.0]);
         world.state.base_T_tool = step.compose(&base);
         let a = Instant::now();
+        let cpu0 = cpu_ms();
         cam.render_into(&world, &mut color, &mut depth);
         moving.push(a.elapsed().as_secs_f64() * 1e3);
+        moving_cpu.push(cpu_ms() - cpu0);
     }
-    report("moving camera: render + depth noise", moving);
+    report("moving camera: render + depth noise (wall)", moving);
+    report("moving camera: render + depth noise (thread CPU)", moving_cpu);
 
     world.state.base_T_tool = base;
     let mut gt = Vec::new();

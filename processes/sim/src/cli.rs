@@ -128,7 +128,7 @@ pub fn run_sim_command(cmd: SimCommand) -> Result<()> {
 }
 
 fn progress_to_stderr(done: u32, total: u32, what: &str) {
-    if done % 50 == 0 || done == total {
+    if done.is_multiple_of(50) || done == total {
         eprintln!("{what}: {done}/{total}");
     }
 }
@@ -259,8 +259,8 @@ pub fn colorize_depth(z16_le: &[u8], near_mm: f32, far_mm: f32) -> Vec<u8> {
         let x = t * 4.0;
         let k = (x.floor() as usize).min(3);
         let f = x - k as f32;
-        for ch in 0..3 {
-            out.push((stops[k][ch] + (stops[k + 1][ch] - stops[k][ch]) * f) as u8);
+        for (a, b) in stops[k].iter().zip(&stops[k + 1]) {
+            out.push((a + (b - a) * f) as u8);
         }
     }
     out
@@ -537,7 +537,7 @@ pub fn yolo_box(b: &[f64; 4], w: u32, h: u32) -> [f64; 4] {
 /// The camera pose of a dataset view: the initial pose turned by a few degrees (the paper
 /// turned the plants in 10-degree steps) and tilted for eye-level, upward or downward shots.
 pub fn dataset_view(base: &Pose, view: Viewpoint, rng: &mut impl Rng) -> Pose {
-    let (pitch_deg, lift_mm) = match view {
+    let (pitch_deg, lift_mm): (f64, f64) = match view {
         Viewpoint::Eye => (rng.random_range(-4.0..4.0), rng.random_range(-30.0..30.0)),
         Viewpoint::Up => (rng.random_range(11.0..19.0), rng.random_range(-200.0..-120.0)),
         Viewpoint::Down => (rng.random_range(-19.0..-11.0), rng.random_range(120.0..200.0)),
@@ -547,7 +547,7 @@ pub fn dataset_view(base: &Pose, view: Viewpoint, rng: &mut impl Rng) -> Pose {
     let fwd = base.rotate([0.0, 0.0, 1.0]);
     let right = math::normalize(math::cross(fwd, [0.0, 0.0, 1.0]));
     // Tilt about the camera's horizontal axis, turn about the vertical, roll about the view.
-    let r_pitch = math::rot_axis(right, -(pitch_deg as f64).to_radians());
+    let r_pitch = math::rot_axis(right, -pitch_deg.to_radians());
     let r_yaw = math::rot_z(yaw);
     let r = math::mat_mul(&r_yaw, &math::mat_mul(&r_pitch, &base.r));
     let r = math::mat_mul(&math::rot_axis(math::mat_vec(&r, [0.0, 0.0, 1.0]), roll), &r);

@@ -737,10 +737,11 @@ impl Builder {
         calyx_style.specular = 0.2;
         calyx_style.shininess = 20.0;
         let peduncle_style = Self::style(PartKind::Peduncle, owner, [0.09, 0.2, 0.05]);
-        let mut parts = Vec::new();
-        parts.push(self.add_swaying(&body, body_style, d.pivot, lever_to, 1.0, channel)?);
-        parts.push(self.add_swaying(&calyx, calyx_style, d.pivot, lever_to, 1.0, channel)?);
-        parts.push(self.add_swaying(&peduncle, peduncle_style, d.pivot, lever_to, 1.0, channel)?);
+        let parts = vec![
+            self.add_swaying(&body, body_style, d.pivot, lever_to, 1.0, channel)?,
+            self.add_swaying(&calyx, calyx_style, d.pivot, lever_to, 1.0, channel)?,
+            self.add_swaying(&peduncle, peduncle_style, d.pivot, lever_to, 1.0, channel)?,
+        ];
         // Twig from the main stem to the peduncle's top (static, part of the plant).
         let stem = self.w.plants[plant as usize].stem_path.clone();
         let from = stem_at_height(&stem, d.pivot[2] + self.rng.random_range(5.0..25.0));
@@ -867,11 +868,11 @@ impl Builder {
         let n = self.w.fruits.len();
         let mut designed = vec![false; n];
         let mut current: Vec<f64> = vec![0.0; n];
-        for i in 0..n {
+        for (i, c) in current.iter_mut().enumerate() {
             if self.rejected[i] {
                 continue;
             }
-            current[i] = self.coverage_now(i).unwrap_or(0.0);
+            *c = self.coverage_now(i).unwrap_or(0.0);
         }
         for i in 0..n {
             if self.rejected[i] || self.w.fruits[i].requested_level == OcclusionLevel::None {

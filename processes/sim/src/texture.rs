@@ -100,8 +100,8 @@ impl Texture {
         let ndl = (n[0] * l[0] as f32 + n[1] * l[1] as f32 + n[2] * l[2] as f32).max(0.0);
         let up = 0.5 + 0.5 * n[2];
         let mut gain = [0.0f32; 3];
-        for c in 0..3 {
-            gain[c] = (light.sky_top[c] * up + light.sky_bottom[c] * (1.0 - up) + light.sun[c] * ndl)
+        for (c, g) in gain.iter_mut().enumerate() {
+            *g = (light.sky_top[c] * up + light.sky_bottom[c] * (1.0 - up) + light.sun[c] * ndl)
                 * light.exposure;
         }
         let rgb = self

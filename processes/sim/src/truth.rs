@@ -256,3 +256,48 @@ pub fn junction_depth_now(world: &World, fruit_index: usize, base_T_camera: &Pos
         base_T_camera.rotate([0.0, 0.0, 1.0]),
     )
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The paper's four levels, requested per fruit by the generator, measured back from a full
+    /// render at the design view (not the generator's own windowed measurement).
+    #[test]
+    fn occlusion_levels_measured_from_renders_match_the_requested_level() {
+        let mut per_level_requested = [0usize; 4];
+        let mut per_level_matched = [0usize; 4];
+        for seed in 1..=3 {
+            let mut cfg = pepper_config::Config::default();
+            cfg.camera.width = 640;
+            cfg.camera.height = 360;
+            cfg.sim.seed = seed;
+            let world = World::from_config(&cfg).expect("world");
+            let mut r = Renderer::new(world.spec.camera);
+            let pose = world.spec.design_base_T_camera();
+            let mut color = vec![0u8; r.width() * r.height() * 3];
+            r.render(&world, &pose, 0.0, &mut color);
+            let t = frame_truth(&world, &r, &pose, 0.0, 0);
+            assert!(!t.fruits.is_empty());
+            for ft in &t.fruits {
+                let f = &world.fruits[ft.fruit_id as usize - 1];
+                let want = f.requested_level.index();
+                per_level_requested[want] += 1;
+                if ft.occlusion_level == f.requested_level {
+                    per_level_matched[want] += 1;
+                }
+            }
+        }
+        for l in 0..4 {
+            assert!(
+                per_level_requested[l] >= 2,
+                "level {l} requested {per_level_requested:?}"
+            );
+            let rate = per_level_matched[l] as f64 / per_level_requested[l] as f64;
+            assert!(
+                rate >= 0.85,
+                "level {l}: {per_level_matched:?} of {per_level_requested:?} measured as requested"
+            );
+        }
+    }
+}

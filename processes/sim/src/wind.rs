@@ -4,6 +4,7 @@
 //! amplitude for a second or two at random moments.
 
 use crate::math::Vec3;
+use std::f64::consts::TAU;
 
 /// Wind parameters of the field.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -94,7 +95,7 @@ impl Channel {
             dir_a,
             dir_b: [dir_b[0] / n, dir_b[1] / n, dir_b[2] / n],
             freq_hz: [0.25 + 0.35 * r[1], 0.6 + 0.6 * r[2], 0.3 + 0.5 * r[3]],
-            phase: [r[4] * 6.283, r[5] * 6.283, r[6] * 6.283],
+            phase: [r[4] * TAU, r[5] * TAU, r[6] * TAU],
         }
     }
 }
