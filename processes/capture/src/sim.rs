@@ -229,6 +229,8 @@ impl SimSource {
         let line = serde_json::json!({
             "sequence": self.sequence,
             "device_time_ns": device_time_ns,
+            // False while the arm pose is still the assumed initial one (no pepper-sim yet).
+            "world_state": self.have_state,
             "truth": t,
         });
         if let Some(w) = &mut self.truth {
@@ -293,5 +295,135 @@ impl FrameSource for SimSource {
             flags,
             base_T_camera,
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use bytemuck::Zeroable;
+    use pepper_shared_types::FORMAT_VERSION;
+
+    fn config() -> Config {
+        let mut c = Config::default();
+        c.camera.backend = pepper_config::CameraBackend::Sim;
+        c.camera.width = 320;
+        c.camera.height = 180;
+        c.camera.fps = 60;
+        c.sim.seed = 3;
+        c
+    }
+
+    fn state_of(world: &World) -> SimWorldState {
+        let mut s = SimWorldState::zeroed();
+        s.format_version = FORMAT_VERSION;
+        s.world_seed = world.spec.sim.seed;
+        s.fruit_count = world.fruits.len() as u32;
+        s.plant_count = world.plants.len() as u32;
+        s.base_T_tool = world.state.base_T_tool.to_matrix();
+        s
+    }
+
+    fn frame(src: &mut SimSource) -> (Vec<u8>, Vec<u8>, FrameMeta) {
+        let p = src.profile();
+        let (mut c, mut d) = (vec![0u8; p.color_bytes()], vec![0u8; p.depth_bytes()]);
+        let meta = src.next_frame(&mut c, &mut d).expect("frame");
+        (c, d, meta)
+    }
+
+    fn fruit_pixels(src: &SimSource, fruit_id: u32) -> usize {
+        let w = src.world();
+        let ids: Vec<u16> = w.fruits[fruit_id as usize - 1]
+            .parts
+            .iter()
+            .map(|p| w.scene.parts[*p].pixel_id)
+            .collect();
+        src.camera.renderer.ids.iter().filter(|i| ids.contains(i)).count()
+    }
+
+    #[test]
+    fn frames_render_the_field_and_a_harvested_fruit_disappears() {
+        let mut src = SimSource::new(&config(), true).expect("sim source");
+        let (_, depth, meta) = frame(&mut src);
+        assert_eq!(meta.flags & FRAME_FLAG_DEPTH_ALIGNED, FRAME_FLAG_DEPTH_ALIGNED);
+        assert_eq!(
+            meta.flags & FRAME_FLAG_POSE_VALID,
+            0,
+            "no pose before pepper-sim speaks"
+        );
+        let valid = depth.chunks_exact(2).filter(|c| c != &[0, 0]).count();
+        assert!(valid > depth.len() / 4, "most pixels have depth: {valid}");
+        let truth = src.camera.truth(src.world(), 0);
+        let target = truth
+            .fruits
+            .iter()
+            .filter(|f| f.in_image_fraction > 0.99)
+            .map(|f| f.fruit_id)
+            .max_by_key(|id| fruit_pixels(&src, *id))
+            .expect("a fruit in view");
+        assert!(fruit_pixels(&src, target) > 50);
+
+        let mut s = state_of(src.world());
+        s.sequence = 1;
+        assert!(s.set_harvested(target));
+        assert_eq!(
+            apply_state(&mut src.world, &s),
+            Ok(Applied {
+                newly_harvested: 1,
+                plants_moved: 0
+            })
+        );
+        let (_, _, meta) = frame(&mut src);
+        assert_eq!(
+            fruit_pixels(&src, target),
+            0,
+            "the cut fruit is gone from the render"
+        );
+        let truth = src.camera.truth(src.world(), 1);
+        assert!(truth.fruits.iter().all(|f| f.fruit_id != target));
+        assert_eq!(meta.flags & FRAME_FLAG_POSE_VALID, 0);
+    }
+
+    #[test]
+    fn the_view_follows_the_true_arm_pose() {
+        let mut src = SimSource::new(&config(), true).expect("sim source");
+        frame(&mut src);
+        let before = src.camera.truth(src.world(), 0);
+        let mut s = state_of(src.world());
+        // The flange 40 mm further along the camera's x axis: every junction moves left.
+        let cam_x = src.world().state.base_T_camera().rotate([1.0, 0.0, 0.0]);
+        for (k, x) in cam_x.iter().enumerate() {
+            s.base_T_tool[k * 4 + 3] += 40.0 * x;
+        }
+        apply_state(&mut src.world, &s).expect("apply");
+        frame(&mut src);
+        let after = src.camera.truth(src.world(), 1);
+        let mut shifts = Vec::new();
+        for a in &after.fruits {
+            if let Some(b) = before.fruits.iter().find(|b| b.fruit_id == a.fruit_id) {
+                shifts.push(a.junction_camera_mm[0] - b.junction_camera_mm[0]);
+            }
+        }
+        assert!(!shifts.is_empty());
+        for d in shifts {
+            assert!(
+                (d + 40.0).abs() < 8.0,
+                "junction moved {d} mm in camera x (sway included)"
+            );
+        }
+    }
+
+    #[test]
+    fn states_of_another_world_are_refused() {
+        let mut src = SimSource::new(&config(), true).expect("sim source");
+        let mut s = state_of(src.world());
+        s.world_seed += 1;
+        assert!(apply_state(&mut src.world, &s).is_err());
+        let mut s = state_of(src.world());
+        s.fruit_count += 1;
+        assert!(apply_state(&mut src.world, &s).is_err());
+        let mut s = state_of(src.world());
+        s.base_T_tool[0] = 2.0; // not a rotation
+        assert!(apply_state(&mut src.world, &s).is_err());
     }
 }
