@@ -36,6 +36,11 @@ pub struct ArmConfig {
     pub speed_percent: f64,
     /// Speed override in percent when returning home after a fault.
     pub recovery_speed_percent: f64,
+    /// hwio publishes the arm state (pose, phase, flags) at this rate.
+    pub state_publish_hz: f64,
+    /// The controller (commands or state stream) or the end-effector board unreachable for
+    /// this long is a lost link: hwio goes to the safe state and exits non-zero.
+    pub link_loss_ms: u64,
 }
 
 impl Default for ArmConfig {
@@ -60,6 +65,9 @@ impl Default for ArmConfig {
             unload_height_above_basket_mm: 150.0,
             speed_percent: 50.0,
             recovery_speed_percent: 15.0,
+            // Above the camera's 30 fps, so every frame finds a recent pose.
+            state_publish_hz: 50.0,
+            link_loss_ms: 3000,
         }
     }
 }
@@ -112,5 +120,7 @@ impl ArmConfig {
             0.0,
             100.0,
         );
+        v.range_f64("arm.state_publish_hz", self.state_publish_hz, 1.0, 500.0);
+        v.range_u64("arm.link_loss_ms", self.link_loss_ms, 100, 600_000);
     }
 }

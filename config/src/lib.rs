@@ -226,6 +226,19 @@ mod tests {
     }
 
     #[test]
+    fn hwio_rates_and_loss_timeout_are_checked() {
+        let c = parse("").expect("defaults");
+        assert_eq!(c.arm.state_publish_hz, 50.0);
+        assert_eq!(c.arm.link_loss_ms, 3000);
+        let e = parse("[arm]\nstate_publish_hz = 0.0\nlink_loss_ms = 5\n").expect_err("range");
+        let s = e.to_string();
+        assert!(
+            s.contains("arm.state_publish_hz") && s.contains("arm.link_loss_ms"),
+            "{s}"
+        );
+    }
+
+    #[test]
     fn bad_namespace_rejected() {
         let e = parse("[ipc]\nnamespace = \"a/b\"\n").expect_err("ns");
         assert!(e.to_string().contains("ipc.namespace"));
