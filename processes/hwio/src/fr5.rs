@@ -577,7 +577,14 @@ impl Fr5 {
                 let _ = self.stop_motion();
                 return Err(Fr5Error::MotionTimeout(timeout));
             }
-            std::thread::sleep(Duration::from_millis(15));
+            // Poll the controller every 15 ms, the abort flag every 3 ms: a safety stop goes
+            // out within a few ms of being raised.
+            for _ in 0..5 {
+                if abort.load(Ordering::SeqCst) {
+                    break;
+                }
+                std::thread::sleep(Duration::from_millis(3));
+            }
         }
     }
 }

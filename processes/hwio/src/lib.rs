@@ -6,5 +6,6 @@ pub mod fr5;
 pub mod http;
 pub mod pick;
 pub mod rpc;
+pub mod service;
 pub mod state_stream;
 pub mod xmlrpc;

@@ -262,6 +262,13 @@ impl PickReport {
         }
     }
 
+    /// A pick refused before any motion.
+    pub fn refused(reason: impl Into<String>) -> Self {
+        let mut r = Self::new();
+        r.reason = reason.into();
+        r
+    }
+
     /// The paper's Figure 17 grouping, seconds: (to the pre-picking point, cutting and
     /// gripping, depositing and returning).
     pub fn paper_groups_s(&self) -> (f64, f64, f64) {

@@ -1,6 +1,6 @@
 //! The FR5 real-time state stream (TCP port 8083, controller software v3.8.x).
 //!
-//! Layout (433 bytes, little-endian; see docs/protocols/fr5.md):
+//! Layout (433 bytes, little-endian; see docs/hwio.md):
 //! `0x5A 0x5A`, frame counter (u8), data length (u16 = 426), program state (u8), ...,
 //! joints deg at 8 (6 x f64), TCP pose at 56 (x, y, z mm, rx, ry, rz deg; 6 x f64), joint
 //! torque at 108 (milli-N·m), loaded program at 156 (20 bytes), force/torque at 184,
@@ -317,6 +317,15 @@ impl StateStream {
         self.lock().last_error.clone()
     }
 
+    /// A read-only handle on the latest sample, for another thread (the arm-state
+    /// publisher reads the pose while the pick cycle holds the driver).
+    pub fn view(&self) -> StateStreamView {
+        StateStreamView {
+            shared: self.shared.clone(),
+            stale_after: self.stale_after,
+        }
+    }
+
     /// Waits until a fresh sample arrives (true) or `timeout` passes (false).
     pub fn wait_fresh(&self, timeout: Duration) -> bool {
         let end = Instant::now() + timeout;
@@ -329,6 +338,28 @@ impl StateStream {
             }
             std::thread::sleep(Duration::from_millis(5));
         }
+    }
+}
+
+/// See [`StateStream::view`]. It does not keep the reader running.
+#[derive(Clone)]
+pub struct StateStreamView {
+    shared: Arc<Mutex<Shared>>,
+    stale_after: Duration,
+}
+
+impl StateStreamView {
+    pub fn latest(&self) -> Option<StateSample> {
+        self.shared.lock().unwrap_or_else(|p| p.into_inner()).latest
+    }
+
+    /// The latest sample if it is fresh.
+    pub fn fresh(&self) -> Option<StateSample> {
+        self.latest().filter(|s| s.received.elapsed() <= self.stale_after)
+    }
+
+    pub fn is_connected(&self) -> bool {
+        self.shared.lock().unwrap_or_else(|p| p.into_inner()).connected
     }
 }
 

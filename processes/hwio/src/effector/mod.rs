@@ -1,4 +1,4 @@
-//! The STM32 end-effector link (docs/protocols/effector.md).
+//! The STM32 end-effector link (docs/hwio.md).
 
 pub mod link;
 pub mod protocol;

@@ -1,4 +1,4 @@
-//! The end-effector line protocol (docs/protocols/effector.md).
+//! The end-effector line protocol (docs/hwio.md).
 //!
 //! Host to board: `>SEQ VERB [ARG]*CRC\n`; board to host: `<SEQ KIND [ARGS]*CRC\n`.
 //! SEQ is decimal 1-65535 (0 marks an unsolicited board event), CRC is CRC-16/CCITT-FALSE

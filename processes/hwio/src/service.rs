@@ -1,0 +1,755 @@
+//! The `pepper-hwio` process without its IPC: a worker thread owns the one controller
+//! connection and the board link and runs picks, safety stops and the return home; the
+//! process's main thread (main.rs) owns the iceoryx2 ports and talks to the worker through
+//! [`Hwio`].
+//!
+//! Why a worker: a pick blocks for seconds on motions and actuations, while arm state must go
+//! out at a steady rate and a safety stop must reach the arm at once. The main thread raises
+//! the shared abort flag the moment a stop arrives; the worker's waits (motion polling,
+//! actuator replies) check it every few milliseconds and send StopMotion / STOP on the same
+//! connections (the controller's command port may not tolerate a second client).
+//!
+//! A controller or board that stays unreachable for `arm.link_loss_ms` is a lost link: the
+//! worker tries the safe state and reports [`Event::Fatal`]; the process exits non-zero and
+//! the supervisor restarts it.
+
+use crate::effector::{CloseReport, EffectorError, EffectorLink, LinkTimeouts};
+use crate::fr5::{Fr5, Fr5Error, Fr5Settings, Joints6, MotionEnd, Pose6};
+use crate::pick::{safe_stop, ArmPort, GripperPort, PickCycle, PickGeometry, PickReport, PickSettings};
+use crate::state_stream::StateStreamView;
+use nalgebra::{Rotation3, Translation3, UnitQuaternion};
+use pepper_shared_types::{
+    ArmState, PickOutcome, PickPhase, PickRequest, PickResult, Transform4, ARM_FLAG_CONNECTED,
+    ARM_FLAG_EFFECTOR_OK, ARM_FLAG_FAULTED, ARM_FLAG_MOVING, ARM_FLAG_PICK_IN_PROGRESS,
+    ARM_FLAG_STREAM_FRESH, FORMAT_VERSION,
+};
+use std::sync::atomic::{AtomicBool, AtomicI32, AtomicU32, AtomicU64, Ordering};
+use std::sync::mpsc::{channel, Receiver, RecvTimeoutError, Sender};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+type Serial = EffectorLink<Box<dyn serialport::SerialPort>>;
+
+/// Everything the worker needs, from the config.
+#[derive(Debug, Clone)]
+pub struct HwioSettings {
+    pub fr5: Fr5Settings,
+    pub effector: pepper_config::EffectorConfig,
+    pub geometry: PickGeometry,
+    pub pick: PickSettings,
+    pub recovery_speed_percent: f64,
+    /// Unreachable this long = lost link.
+    pub link_loss: Duration,
+    /// Housekeeping (fault code, board heartbeat) while idle.
+    pub idle_poll: Duration,
+}
+
+impl HwioSettings {
+    pub fn from_config(c: &pepper_config::Config) -> Self {
+        let mut pick = PickSettings::from_config(c);
+        // With the simulated world in the graph, the emulators run `sim.time_scale` times faster
+        // than real time: report robot time and stretch the motion timeout accordingly.
+        if c.supervisor.stages.iter().any(|s| s == "sim") {
+            pick.time_scale = c.sim.time_scale;
+        }
+        Self {
+            fr5: Fr5Settings::from_config(&c.arm),
+            effector: c.effector.clone(),
+            geometry: PickGeometry::from_config(&c.arm),
+            pick,
+            recovery_speed_percent: c.arm.recovery_speed_percent,
+            link_loss: Duration::from_millis(c.arm.link_loss_ms),
+            idle_poll: Duration::from_millis(100),
+        }
+    }
+}
+
+/// What the main thread asks of the worker.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Job {
+    Pick(PickRequest),
+    SafeStop,
+    /// Carries the stop generation it answers: a later stop overrides it.
+    Resume(u64),
+}
+
+/// What the worker reports.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Event {
+    /// Controller and board answered; picks are accepted.
+    Ready,
+    PickDone {
+        request: PickRequest,
+        report: Box<PickReport>,
+    },
+    /// The safe stop was sent (arm StopMotion, board STOP).
+    Stopped(Result<(), String>),
+    /// Back at the initial pose after a resume.
+    Resumed,
+    ResumeFailed(String),
+    /// A lost link: the process must exit non-zero.
+    Fatal(String),
+}
+
+/// What the arm-state publisher reads while the worker is busy.
+#[derive(Debug, Default)]
+struct Status {
+    phase: AtomicU32,
+    pick_request_id: AtomicU64,
+    error_main: AtomicI32,
+    error_sub: AtomicI32,
+    connected: AtomicBool,
+    effector_ok: AtomicBool,
+    moving: AtomicBool,
+}
+
+impl Status {
+    fn set_phase(&self, p: PickPhase) {
+        self.phase.store(p as u32, Ordering::SeqCst);
+    }
+}
+
+/// The row-major `base_T_tool` of a controller pose (x, y, z mm, rx, ry, rz deg,
+/// R = Rz Ry Rx as the controller reports it).
+pub fn pose_to_base_T_tool(p: &Pose6) -> Transform4 {
+    let r = Rotation3::from_euler_angles(p[3].to_radians(), p[4].to_radians(), p[5].to_radians());
+    let iso = nalgebra::Isometry3::from_parts(
+        Translation3::new(p[0], p[1], p[2]),
+        UnitQuaternion::from_rotation_matrix(&r),
+    );
+    let m = iso.to_homogeneous();
+    let mut out = [0.0; 16];
+    for r in 0..4 {
+        for c in 0..4 {
+            out[r * 4 + c] = m[(r, c)];
+        }
+    }
+    out
+}
+
+/// The worker and the handles the main thread keeps.
+pub struct Hwio {
+    jobs: Option<Sender<Job>>,
+    events: Receiver<Event>,
+    abort: Arc<AtomicBool>,
+    stop_generation: Arc<AtomicU64>,
+    status: Arc<Status>,
+    stream: StateStreamView,
+    ready: bool,
+    busy: bool,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+/// Why a request was not handed to the worker.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum NotAccepted {
+    #[error("hwio is still connecting to the controller and the board")]
+    NotReady,
+    #[error("a pick is in progress")]
+    Busy,
+    #[error("safe stop in effect: waiting for Resume")]
+    SafeStopped,
+}
+
+impl Hwio {
+    /// Opens the board's serial device and starts the worker, which connects to the
+    /// controller and reports [`Event::Ready`] or [`Event::Fatal`].
+    pub fn start(s: HwioSettings) -> Result<Self, EffectorError> {
+        let link = EffectorLink::open_serial(
+            &s.effector.device,
+            s.effector.baud,
+            LinkTimeouts::from_config(&s.effector),
+            s.effector.max_width_mm,
+        )?;
+        let arm = Fr5::new(&s.fr5);
+        let stream = arm.stream().view();
+        let (jobs_tx, jobs_rx) = channel();
+        let (events_tx, events_rx) = channel();
+        let abort = Arc::new(AtomicBool::new(false));
+        let stop_generation = Arc::new(AtomicU64::new(0));
+        let status = Arc::new(Status::default());
+        let mut worker = Worker {
+            cycle: PickCycle::new(s.geometry.clone(), s.pick.clone()),
+            settings: s,
+            arm,
+            link,
+            jobs: jobs_rx,
+            events: events_tx,
+            abort: abort.clone(),
+            stop_generation: stop_generation.clone(),
+            status: status.clone(),
+            safe_stopped: false,
+            controller_bad_since: None,
+            board_bad_since: None,
+            last_poll: Instant::now(),
+        };
+        let thread = std::thread::Builder::new()
+            .name("hwio-worker".into())
+            .spawn(move || worker.run())
+            .map_err(EffectorError::Io)?;
+        Ok(Self {
+            jobs: Some(jobs_tx),
+            events: events_rx,
+            abort,
+            stop_generation,
+            status,
+            stream,
+            ready: false,
+            busy: false,
+            thread: Some(thread),
+        })
+    }
+
+    fn send(&self, job: Job) {
+        if let Some(j) = &self.jobs {
+            // A worker that is gone has reported Fatal or the process is stopping.
+            let _ = j.send(job);
+        }
+    }
+
+    /// A safety stop: raises the abort flag at once (a running pick stops within the worker's
+    /// poll period), then queues the stop for an idle worker.
+    pub fn safe_stop(&self) {
+        self.stop_generation.fetch_add(1, Ordering::SeqCst);
+        self.abort.store(true, Ordering::SeqCst);
+        self.send(Job::SafeStop);
+    }
+
+    /// Back to the initial pose at the recovery speed, then picks are accepted again.
+    pub fn resume(&self) {
+        self.send(Job::Resume(self.stop_generation.load(Ordering::SeqCst)));
+    }
+
+    pub fn is_safe_stopped(&self) -> bool {
+        self.abort.load(Ordering::SeqCst)
+    }
+
+    /// Hands a validated request to the worker, or says why not.
+    pub fn submit(&mut self, request: PickRequest) -> Result<(), NotAccepted> {
+        if !self.ready {
+            return Err(NotAccepted::NotReady);
+        }
+        if self.busy {
+            return Err(NotAccepted::Busy);
+        }
+        if self.is_safe_stopped() {
+            return Err(NotAccepted::SafeStopped);
+        }
+        self.busy = true;
+        self.send(Job::Pick(request));
+        Ok(())
+    }
+
+    /// The next worker event, if any.
+    pub fn poll_event(&mut self) -> Option<Event> {
+        let ev = match self.events.try_recv() {
+            Ok(ev) => ev,
+            Err(std::sync::mpsc::TryRecvError::Empty) => return None,
+            Err(std::sync::mpsc::TryRecvError::Disconnected) => {
+                // Reported once.
+                self.thread.take()?;
+                Event::Fatal("the hardware worker ended unexpectedly".into())
+            }
+        };
+        match &ev {
+            Event::Ready => self.ready = true,
+            Event::PickDone { .. } => self.busy = false,
+            _ => {}
+        }
+        Some(ev)
+    }
+
+    /// The arm state now: pose from the state stream, phase and flags from the worker.
+    pub fn arm_state(&self, time_ns: u64) -> ArmState {
+        let st = &self.status;
+        let sample = self.stream.latest();
+        let fresh = self.stream.fresh().is_some();
+        let (main, sub) = (
+            st.error_main.load(Ordering::SeqCst),
+            st.error_sub.load(Ordering::SeqCst),
+        );
+        let request_id = st.pick_request_id.load(Ordering::SeqCst);
+        let mut flags = 0;
+        for (on, f) in [
+            (st.moving.load(Ordering::SeqCst), ARM_FLAG_MOVING),
+            (main != 0 || sub != 0, ARM_FLAG_FAULTED),
+            (st.connected.load(Ordering::SeqCst), ARM_FLAG_CONNECTED),
+            (fresh, ARM_FLAG_STREAM_FRESH),
+            (st.effector_ok.load(Ordering::SeqCst), ARM_FLAG_EFFECTOR_OK),
+            (request_id != 0, ARM_FLAG_PICK_IN_PROGRESS),
+        ] {
+            if on {
+                flags |= f;
+            }
+        }
+        let (tcp_pose, joints_deg) = sample
+            .map(|s| (s.frame.tcp_pose, s.frame.joints_deg))
+            .unwrap_or(([0.0; 6], [0.0; 6]));
+        let base_T_tool = if sample.is_some() {
+            pose_to_base_T_tool(&tcp_pose)
+        } else {
+            pepper_shared_types::IDENTITY_TRANSFORM
+        };
+        let phase = PickPhase::from_u32(st.phase.load(Ordering::SeqCst)).unwrap_or(PickPhase::SafeStop);
+        ArmState {
+            format_version: FORMAT_VERSION,
+            flags,
+            time_ns,
+            base_T_tool,
+            tcp_pose,
+            joints_deg,
+            pick_request_id: request_id,
+            phase: phase as u32,
+            error_main: main as u32,
+            error_sub: sub as u32,
+            _pad: 0,
+        }
+    }
+
+    /// Stops the worker: a running motion is stopped (as by a safety stop) before it ends.
+    pub fn shutdown(&mut self, grace: Duration) {
+        self.abort.store(true, Ordering::SeqCst);
+        self.jobs = None;
+        let end = Instant::now() + grace;
+        while Instant::now() < end {
+            match self.events.recv_timeout(Duration::from_millis(20)) {
+                Err(RecvTimeoutError::Disconnected) => break,
+                _ => continue,
+            }
+        }
+        if let Some(t) = self.thread.take() {
+            if t.is_finished() {
+                let _ = t.join();
+            } else {
+                log::warn!("the hardware worker did not stop within {grace:?}");
+            }
+        }
+    }
+}
+
+/// The pick result message for a refusal that never reached the worker.
+pub fn refusal(request: &PickRequest, reason: &str) -> PickResult {
+    let mut r: PickResult = bytemuck::Zeroable::zeroed();
+    r.format_version = FORMAT_VERSION;
+    r.outcome = PickOutcome::Refused as u32;
+    r.request_id = request.request_id;
+    r.track_id = request.track_id;
+    r.set_reason(reason);
+    r
+}
+
+/// The driver with the worker's status mirrored: moving, fault codes, connection.
+struct Observed<'a> {
+    arm: &'a mut Fr5,
+    status: &'a Status,
+}
+
+impl Observed<'_> {
+    fn note<T>(&self, r: Result<T, Fr5Error>) -> Result<T, Fr5Error> {
+        if let Err(Fr5Error::Faulted { main, sub }) = &r {
+            self.status.error_main.store(*main, Ordering::SeqCst);
+            self.status.error_sub.store(*sub, Ordering::SeqCst);
+        }
+        self.status
+            .connected
+            .store(self.arm.is_connected(), Ordering::SeqCst);
+        r
+    }
+}
+
+impl ArmPort for Observed<'_> {
+    fn prepare(&mut self, speed_percent: f64) -> Result<(), Fr5Error> {
+        let r = ArmPort::prepare(self.arm, speed_percent);
+        self.note(r)
+    }
+    fn check_ready(&mut self) -> Result<(), Fr5Error> {
+        let r = ArmPort::check_ready(self.arm);
+        self.note(r)
+    }
+    fn inverse_kin(&mut self, pose: &Pose6) -> Result<Joints6, Fr5Error> {
+        let r = ArmPort::inverse_kin(self.arm, pose);
+        self.note(r)
+    }
+    fn move_j(&mut self, joints: &Joints6, pose: &Pose6) -> Result<(), Fr5Error> {
+        self.status.moving.store(true, Ordering::SeqCst);
+        let r = ArmPort::move_j(self.arm, joints, pose);
+        self.note(r)
+    }
+    fn move_l(&mut self, joints: &Joints6, pose: &Pose6) -> Result<(), Fr5Error> {
+        self.status.moving.store(true, Ordering::SeqCst);
+        let r = ArmPort::move_l(self.arm, joints, pose);
+        self.note(r)
+    }
+    fn wait_done(&mut self, timeout: Duration, abort: &AtomicBool) -> Result<MotionEnd, Fr5Error> {
+        let r = ArmPort::wait_done(self.arm, timeout, abort);
+        self.status.moving.store(false, Ordering::SeqCst);
+        self.note(r)
+    }
+    fn tcp_pose(&mut self) -> Result<Pose6, Fr5Error> {
+        let r = ArmPort::tcp_pose(self.arm);
+        self.note(r)
+    }
+    fn stop(&mut self) -> Result<(), Fr5Error> {
+        let r = ArmPort::stop(self.arm);
+        self.status.moving.store(false, Ordering::SeqCst);
+        self.note(r)
+    }
+}
+
+/// The board with its health mirrored.
+struct ObservedBoard<'a> {
+    link: &'a mut Serial,
+    status: &'a Status,
+}
+
+impl ObservedBoard<'_> {
+    fn note<T>(&self, r: Result<T, EffectorError>) -> Result<T, EffectorError> {
+        let ok = match &r {
+            Ok(_) | Err(EffectorError::Aborted { .. }) | Err(EffectorError::Refused { .. }) => true,
+            Err(_) => false,
+        };
+        self.status.effector_ok.store(ok, Ordering::SeqCst);
+        r
+    }
+}
+
+impl GripperPort for ObservedBoard<'_> {
+    fn open(&mut self, width_mm: f64, abort: &AtomicBool) -> Result<f64, EffectorError> {
+        let r = GripperPort::open(self.link, width_mm, abort);
+        self.note(r)
+    }
+    fn close(&mut self, abort: &AtomicBool) -> Result<CloseReport, EffectorError> {
+        let r = GripperPort::close(self.link, abort);
+        self.note(r)
+    }
+    fn release(&mut self, abort: &AtomicBool) -> Result<f64, EffectorError> {
+        let r = GripperPort::release(self.link, abort);
+        self.note(r)
+    }
+    fn stop(&mut self) -> Result<f64, EffectorError> {
+        let r = GripperPort::stop(self.link);
+        self.note(r)
+    }
+}
+
+struct Worker {
+    settings: HwioSettings,
+    cycle: PickCycle,
+    arm: Fr5,
+    link: Serial,
+    jobs: Receiver<Job>,
+    events: Sender<Event>,
+    abort: Arc<AtomicBool>,
+    stop_generation: Arc<AtomicU64>,
+    status: Arc<Status>,
+    safe_stopped: bool,
+    controller_bad_since: Option<Instant>,
+    board_bad_since: Option<Instant>,
+    last_poll: Instant,
+}
+
+impl Worker {
+    fn emit(&self, ev: Event) {
+        let _ = self.events.send(ev);
+    }
+
+    fn run(&mut self) {
+        if let Err(why) = self.connect() {
+            self.fatal(why);
+            return;
+        }
+        self.emit(Event::Ready);
+        loop {
+            match self.jobs.recv_timeout(self.settings.idle_poll) {
+                Ok(Job::Pick(req)) => self.pick(req),
+                Ok(Job::SafeStop) => self.stop(),
+                Ok(Job::Resume(generation)) => self.resume(generation),
+                Err(RecvTimeoutError::Timeout) => {}
+                Err(RecvTimeoutError::Disconnected) => {
+                    // The process is stopping: leave the arm stopped.
+                    if self.abort.load(Ordering::SeqCst) {
+                        let _ = self.safe_stop();
+                    }
+                    return;
+                }
+            }
+            if self.last_poll.elapsed() >= self.settings.idle_poll {
+                self.last_poll = Instant::now();
+                if let Err(why) = self.housekeeping() {
+                    self.fatal(why);
+                    return;
+                }
+            }
+        }
+    }
+
+    /// Waits for the state stream and a first answer from both ends.
+    fn connect(&mut self) -> Result<(), String> {
+        let s = &self.settings.fr5;
+        let wait = self.settings.link_loss.max(Duration::from_secs(5));
+        if !self.arm.stream().wait_fresh(wait) {
+            return Err(format!(
+                "FR5 controller {}:{}: no valid state frame within {wait:?} ({})",
+                s.host,
+                s.state_port,
+                self.arm
+                    .stream()
+                    .last_error()
+                    .unwrap_or_else(|| "no error recorded".into())
+            ));
+        }
+        let (main, sub) = self
+            .arm
+            .get_robot_error_code()
+            .map_err(|e| format!("FR5 controller {}:{}: {e}", s.host, s.rpc_port))?;
+        self.status.error_main.store(main, Ordering::SeqCst);
+        self.status.error_sub.store(sub, Ordering::SeqCst);
+        self.status.connected.store(true, Ordering::SeqCst);
+        if main != 0 || sub != 0 {
+            log::warn!(
+                "the controller reports fault main={main} sub={sub}; motion is refused until it is reset"
+            );
+        }
+        self.link
+            .ping()
+            .map_err(|e| format!("end-effector board {}: {e}", self.settings.effector.device))?;
+        self.status.effector_ok.store(true, Ordering::SeqCst);
+        self.status.set_phase(PickPhase::Idle);
+        log::info!(
+            "connected: FR5 controller {}:{} (state {}), end-effector {}",
+            s.host,
+            s.rpc_port,
+            s.state_port,
+            self.settings.effector.device
+        );
+        Ok(())
+    }
+
+    fn fatal(&mut self, why: String) {
+        // Best effort: a controller that answers again gets the stop, the board too.
+        if let Err(e) = self.safe_stop() {
+            log::warn!("{e}");
+        }
+        self.status.set_phase(PickPhase::SafeStop);
+        self.emit(Event::Fatal(why));
+    }
+
+    fn safe_stop(&mut self) -> Result<(), String> {
+        let mut arm = Observed {
+            arm: &mut self.arm,
+            status: &self.status,
+        };
+        let mut board = ObservedBoard {
+            link: &mut self.link,
+            status: &self.status,
+        };
+        safe_stop(&mut arm, &mut board)
+    }
+
+    fn pick(&mut self, req: PickRequest) {
+        let report = if self.safe_stopped || self.abort.load(Ordering::SeqCst) {
+            let mut r = PickReport::refused(NotAccepted::SafeStopped.to_string());
+            if !self.safe_stopped {
+                // A stop raced this request: it ran no motion, and the stop job follows.
+                r.reason = "safety stop".into();
+            }
+            r
+        } else {
+            self.status
+                .pick_request_id
+                .store(req.request_id, Ordering::SeqCst);
+            let status = self.status.clone();
+            let mut arm = Observed {
+                arm: &mut self.arm,
+                status: &self.status,
+            };
+            let mut board = ObservedBoard {
+                link: &mut self.link,
+                status: &self.status,
+            };
+            let rep = self
+                .cycle
+                .run(&mut arm, &mut board, req.target_base_mm, &self.abort, &mut |p| {
+                    status.set_phase(p)
+                });
+            self.status.pick_request_id.store(0, Ordering::SeqCst);
+            if rep.outcome == PickOutcome::Aborted && self.abort.load(Ordering::SeqCst) {
+                self.safe_stopped = true;
+                self.status.set_phase(PickPhase::SafeStop);
+            } else if rep.outcome == PickOutcome::Aborted {
+                // A fault, not a safety command: the arm is stopped where it is.
+                self.status.set_phase(PickPhase::SafeStop);
+            } else {
+                self.status.set_phase(PickPhase::Idle);
+            }
+            rep
+        };
+        log::info!(
+            "pick {} (track {}) at {:?} mm: {:?}, {}",
+            req.request_id,
+            req.track_id,
+            req.target_base_mm,
+            report.outcome,
+            report.reason
+        );
+        self.emit(Event::PickDone {
+            request: req,
+            report: Box::new(report),
+        });
+    }
+
+    fn stop(&mut self) {
+        let r = self.safe_stop();
+        self.safe_stopped = true;
+        self.status.set_phase(PickPhase::SafeStop);
+        self.emit(Event::Stopped(r));
+    }
+
+    fn resume(&mut self, generation: u64) {
+        if !self.safe_stopped {
+            // Nothing to resume from (e.g. the last command in the service's history).
+            return;
+        }
+        if generation != self.stop_generation.load(Ordering::SeqCst) {
+            // A newer stop overrides this resume.
+            return;
+        }
+        self.abort.store(false, Ordering::SeqCst);
+        // Guard against a stop that arrived between the check and the store.
+        if generation != self.stop_generation.load(Ordering::SeqCst) {
+            self.abort.store(true, Ordering::SeqCst);
+            return;
+        }
+        match self.go_home() {
+            Ok(()) => {
+                self.safe_stopped = false;
+                self.status.set_phase(PickPhase::Idle);
+                self.emit(Event::Resumed);
+            }
+            Err(why) => {
+                self.status.set_phase(PickPhase::SafeStop);
+                self.safe_stopped = true;
+                if generation == self.stop_generation.load(Ordering::SeqCst) {
+                    // Stay stopped: picks are refused until the next Resume succeeds.
+                    self.abort.store(true, Ordering::SeqCst);
+                }
+                self.emit(Event::ResumeFailed(why));
+            }
+        }
+    }
+
+    /// The initial pose at the recovery speed, checked like every other motion.
+    fn go_home(&mut self) -> Result<(), String> {
+        self.status.set_phase(PickPhase::ReturnHome);
+        let home = self.settings.geometry.initial_pose;
+        if !self.settings.geometry.inside(&home[..3]) {
+            return Err("the initial pose lies outside the workspace box".into());
+        }
+        let timeout = self
+            .settings
+            .pick
+            .motion_timeout
+            .div_f64(self.settings.pick.time_scale.max(1e-3))
+            .max(Duration::from_millis(100));
+        let speed = self.settings.recovery_speed_percent;
+        let mut arm = Observed {
+            arm: &mut self.arm,
+            status: &self.status,
+        };
+        arm.check_ready().map_err(|e| format!("not ready: {e}"))?;
+        let joints = arm.inverse_kin(&home).map_err(|e| format!("initial pose: {e}"))?;
+        arm.prepare(speed).map_err(|e| e.to_string())?;
+        arm.move_j(&joints, &home).map_err(|e| e.to_string())?;
+        match arm.wait_done(timeout, &self.abort) {
+            Ok(MotionEnd::Done) => Ok(()),
+            Ok(MotionEnd::Aborted) => Err("safety stop during the return home".into()),
+            Err(e) => {
+                let _ = arm.stop();
+                Err(e.to_string())
+            }
+        }
+    }
+
+    /// While idle: the fault code, the board heartbeat, and the link-loss clocks.
+    fn housekeeping(&mut self) -> Result<(), String> {
+        let now = Instant::now();
+        let controller = match self.arm.get_robot_error_code() {
+            Ok((main, sub)) => {
+                self.status.error_main.store(main, Ordering::SeqCst);
+                self.status.error_sub.store(sub, Ordering::SeqCst);
+                if self.arm.stream().is_fresh() {
+                    Ok(())
+                } else {
+                    Err("the state stream is stale".to_string())
+                }
+            }
+            Err(e) => Err(e.to_string()),
+        };
+        self.status
+            .connected
+            .store(self.arm.is_connected(), Ordering::SeqCst);
+        match controller {
+            Ok(()) => self.controller_bad_since = None,
+            Err(why) => {
+                let since = *self.controller_bad_since.get_or_insert(now);
+                if now.duration_since(since) >= self.settings.link_loss {
+                    let s = &self.settings.fr5;
+                    return Err(format!(
+                        "lost the FR5 controller {}:{} for {:?}: {why}",
+                        s.host,
+                        s.rpc_port,
+                        now.duration_since(since)
+                    ));
+                }
+            }
+        }
+        match self.link.heartbeat_if_due() {
+            Ok(()) => {
+                self.board_bad_since = None;
+                self.status.effector_ok.store(true, Ordering::SeqCst);
+            }
+            Err(e) => {
+                self.status.effector_ok.store(false, Ordering::SeqCst);
+                let since = *self.board_bad_since.get_or_insert(now);
+                if now.duration_since(since) >= self.settings.link_loss {
+                    return Err(format!(
+                        "lost the end-effector board {}: {e}",
+                        self.settings.effector.device
+                    ));
+                }
+                log::warn!("end-effector heartbeat: {e}");
+            }
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn base_T_tool_matches_the_pose() {
+        let t = pose_to_base_T_tool(&[10.0, 20.0, 30.0, -90.0, 0.0, 0.0]);
+        assert!(pepper_shared_types::validate_transform(&t).is_ok());
+        assert_eq!([t[3], t[7], t[11]], [10.0, 20.0, 30.0]);
+        // rx = -90: tool Z (third column) points along base +Y.
+        assert!((t[2]).abs() < 1e-12 && (t[6] - 1.0).abs() < 1e-12 && t[10].abs() < 1e-12);
+    }
+
+    #[test]
+    fn refusals_name_the_request() {
+        let req = PickRequest {
+            format_version: FORMAT_VERSION,
+            _pad: 0,
+            request_id: 5,
+            track_id: 6,
+            target_base_mm: [0.0; 3],
+            requested_time_ns: 0,
+        };
+        let r = refusal(&req, "busy");
+        assert_eq!((r.request_id, r.track_id), (5, 6));
+        assert_eq!(r.outcome, PickOutcome::Refused as u32);
+        assert!(r.validate().is_ok());
+    }
+}
