@@ -417,6 +417,12 @@ impl Fr5Emulator {
     pub fn time_scale(&self) -> f64 {
         self.shared.cfg.time_scale
     }
+
+    /// The instant `RecordedCommand::at` counts from (to time a command against an event
+    /// in the same process).
+    pub fn started_at(&self) -> Instant {
+        self.shared.started
+    }
 }
 
 impl Drop for Fr5Emulator {

@@ -5,8 +5,10 @@
 pub mod fr5;
 pub mod harvest;
 pub mod kinematics;
+pub mod rig;
 pub mod stm32;
 
 pub use fr5::{Fr5Emulator, Fr5EmulatorConfig, Fr5PoseHandle, RecordedCommand};
 pub use harvest::{FieldModel, HarvestJaws, HarvestPhysics, HarvestPhysicsConfig, InMemoryField, Junction};
+pub use rig::{EmulatorRig, RigError};
 pub use stm32::{JawHook, Stm32Emulator, Stm32EmulatorConfig, Stm32Faults};

@@ -1,7 +1,7 @@
 //! An emulator of the STM32 end-effector board on a pseudo-terminal.
 //!
 //! The driver opens the pty's slave path (`/dev/pts/N`) as a serial port exactly as it
-//! opens `/dev/ttyACM0`. The board speaks the line protocol of docs/protocols/effector.md
+//! opens `/dev/ttyACM0`. The board speaks the line protocol of docs/hwio.md
 //! and moves a linear actuator: 40 mm push-rod stroke for a 0-50 mm jaw opening (paper
 //! Table 1), a cutting dwell at the end of a close, and a time-scale divisor. Faults can
 //! be injected: a latched board fault, silence (no replies), a lost DONE, garbage and
