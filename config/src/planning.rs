@@ -28,6 +28,9 @@ pub struct PlanningConfig {
     pub pose_time_tolerance_ms: u64,
     /// A pick without a result after this long is recorded as aborted, ms.
     pub pick_result_timeout_ms: u64,
+    /// While no hwio pick server is attached, planning looks for one again at this period
+    /// (and picks nothing meanwhile), ms.
+    pub pick_server_retry_ms: u64,
 }
 
 impl Default for PlanningConfig {
@@ -48,6 +51,7 @@ impl Default for PlanningConfig {
             home_tolerance_deg: 2.0,
             pose_time_tolerance_ms: 100,
             pick_result_timeout_ms: 120_000,
+            pick_server_retry_ms: 1_000,
         }
     }
 }
@@ -99,6 +103,12 @@ impl PlanningConfig {
             1_000,
             3_600_000,
         );
+        v.range_u64(
+            "planning.pick_server_retry_ms",
+            self.pick_server_retry_ms,
+            10,
+            60_000,
+        );
     }
 }
 
@@ -120,6 +130,8 @@ mod tests {
         let c = super::PlanningConfig::default();
         assert_eq!(c.aborted_retries, 1);
         assert_eq!(c.frames_without_targets_to_finish, 20);
+        assert_eq!(c.pick_server_retry_ms, 1_000);
+        assert!(errors("[planning]\npick_server_retry_ms = 0\n").contains("planning.pick_server_retry_ms"));
     }
 
     #[test]
