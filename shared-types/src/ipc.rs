@@ -389,19 +389,29 @@ pub type ActiveRequest<Req, Resp> = iceoryx2::active_request::ActiveRequest<Svc,
 /// the pick service carries one request every few seconds.
 pub struct RequestClient<Req: Message, Resp: Message> {
     client: iceoryx2::port::client::Client<Svc, Req, (), Resp, ()>,
+    /// Kept to read how many servers are attached.
+    service: RequestService<Req, Resp>,
     name: String,
 }
 
 impl<Req: Message, Resp: Message> RequestClient<Req, Resp> {
     pub fn new(node: &Node<Svc>, name: &str) -> Result<Self, IpcError> {
-        let client = open_request_service::<Req, Resp>(node, name)?
+        let service = open_request_service::<Req, Resp>(node, name)?;
+        let client = service
             .client_builder()
             .create()
             .map_err(|e| err("client", name, e))?;
         Ok(Self {
             client,
+            service,
             name: name.to_string(),
         })
+    }
+
+    /// Servers attached to the service now (a server of a killed process counts until some node
+    /// cleans up after it: see [`cleanup_dead_nodes`]).
+    pub fn server_count(&self) -> usize {
+        self.service.dynamic_config().number_of_servers()
     }
 
     /// Sends a copy of `request`. Check `number_of_server_connections()` on the result: zero
@@ -469,7 +479,9 @@ mod request_response_tests {
         let name = crate::pick(&format!("rr{}", std::process::id()));
         let node = create_named_node("rrtest").unwrap();
         let client = RequestClient::<PickRequest, PickResult>::new(&node, &name).unwrap();
+        assert_eq!(client.server_count(), 0);
         let server = RequestServer::<PickRequest, PickResult>::new(&node, &name).unwrap();
+        assert_eq!(client.server_count(), 1);
         let req = PickRequest {
             format_version: FORMAT_VERSION,
             _pad: 0,
@@ -499,6 +511,7 @@ mod request_response_tests {
         let active = server.receive().unwrap().expect("request arrives");
         drop(active);
         drop(server);
+        assert_eq!(client.server_count(), 0);
         assert!(!pending.is_connected());
         assert_eq!(client.receive(&pending).unwrap(), None);
         // And with no server at all, nobody receives the request.
