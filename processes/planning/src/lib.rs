@@ -2,6 +2,7 @@
 //!
 //! Everything here is plain library code without IPC; `main.rs` wires it to the services.
 
+pub mod driver;
 pub mod freeze;
 pub mod hand_eye;
 pub mod hand_eye_sim;
