@@ -10,16 +10,19 @@
 //! - [`ids`]: track ids unique across restarts.
 //! - [`mot`], [`offline`], [`cli`]: MOTChallenge files and `pepper track` ([`cli::TrackArgs`],
 //!   [`cli::run_track`]).
+//! - [`synth`], [`eval`]: synthetic sequences with ground truth and their scores.
 
 pub mod assoc;
 pub mod camera;
 pub mod cli;
 pub mod depth;
+pub mod eval;
 pub mod ids;
 pub mod kalman;
 pub mod mot;
 pub mod offline;
 pub mod point;
+pub mod synth;
 pub mod tracker;
 
 pub use cli::{run_track, TrackArgs};

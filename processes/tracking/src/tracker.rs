@@ -7,7 +7,7 @@ use crate::ids::TrackIdAllocator;
 use crate::kalman::{mahalanobis_sq_with, CenterKalman};
 use crate::point::{PointFilter, PointUpdate};
 use nalgebra::{Matrix2, Matrix4, Vector4};
-use pepper_config::{IouBox, KalmanConfig, MahalanobisCost, NoiseModel, TrackingConfig};
+use pepper_config::{AssociationOrder, IouBox, KalmanConfig, MahalanobisCost, NoiseModel, TrackingConfig};
 use pepper_shared_types::{
     Detection, PixelBox, Track, TrackState, TRACK_FLAG_HAS_RAW_POINT, TRACK_FLAG_HAS_SMOOTHED_POINT,
     TRACK_FLAG_STABLE,
@@ -145,6 +145,10 @@ struct Scratch {
     s_inv: Vec<Option<Matrix2<f64>>>,
     r: Vec<Matrix2<f64>>,
     det_used: Vec<bool>,
+    level_rows: Vec<usize>,
+    level_cols: Vec<usize>,
+    level_cost: CostMatrix,
+    level_matches: Vec<(usize, usize)>,
 }
 
 /// The tracker.
@@ -266,7 +270,43 @@ impl Tracker {
                 );
             }
         }
-        s.assigner.solve(&s.cost, &mut s.matches)?;
+        match cfg.association {
+            AssociationOrder::Global => s.assigner.solve(&s.cost, &mut s.matches)?,
+            AssociationOrder::Cascade => {
+                s.matches.clear();
+                s.det_used.clear();
+                s.det_used.resize(s.valid.len(), false);
+                let max_level = self.tracks.iter().map(|t| t.frames_missing).max().unwrap_or(0);
+                for level in 0..=max_level {
+                    s.level_rows.clear();
+                    s.level_rows
+                        .extend((0..self.tracks.len()).filter(|&i| self.tracks[i].frames_missing == level));
+                    if s.level_rows.is_empty() {
+                        continue;
+                    }
+                    s.level_cols.clear();
+                    s.level_cols
+                        .extend((0..s.valid.len()).filter(|&j| !s.det_used[j]));
+                    if s.level_cols.is_empty() {
+                        break;
+                    }
+                    s.level_cost.reset(s.level_rows.len(), s.level_cols.len());
+                    for (r, &ti) in s.level_rows.iter().enumerate() {
+                        for (c, &j) in s.level_cols.iter().enumerate() {
+                            if let Some(x) = s.cost.get(ti, j) {
+                                s.level_cost.set(r, c, x);
+                            }
+                        }
+                    }
+                    s.assigner.solve(&s.level_cost, &mut s.level_matches)?;
+                    for &(r, c) in &s.level_matches {
+                        let (ti, j) = (s.level_rows[r], s.level_cols[c]);
+                        s.matches.push((ti, j));
+                        s.det_used[j] = true;
+                    }
+                }
+            }
+        }
 
         // Matched tracks: update. Unmatched: predicted only.
         s.det_used.clear();
