@@ -122,6 +122,78 @@ fn open_event(
         .map_err(|e| err("event service", name, e))
 }
 
+/// Event id the heartbeat event service of a stage emits when the node of a dead notifier (a
+/// killed stage) is cleaned up. Below iceoryx2's default `event_id_max_value` (255) and distinct
+/// from the id 0 that ordinary notifications carry.
+pub const HEARTBEAT_NOTIFIER_DEAD_EVENT: usize = 250;
+
+/// The supervisor's side of one stage's heartbeat: a listener on the event service that the
+/// stage's heartbeat publisher notifies with every beat (`ready_event(heartbeat(ns, stage))`).
+///
+/// The supervisor creates the service before it starts the stage, with `deadline` (a stage must
+/// beat at least that often; its notifier is told when it missed it) and a notifier-dead event
+/// (iceoryx2 emits it when a killed stage's node is cleaned up). Stages open the service without
+/// requiring these settings, so they work whoever created it. Attach [`HeartbeatListener::listener`]
+/// to a `WaitSet` with `attach_deadline` to be woken when a stage stops beating (hung, SIGSTOP).
+pub struct HeartbeatListener {
+    listener: Listener<Svc>,
+    name: String,
+}
+
+impl HeartbeatListener {
+    pub fn new(node: &Node<Svc>, ns: &str, stage: StageId, deadline: Duration) -> Result<Self, IpcError> {
+        let name = ready_event(&crate::heartbeat(ns, stage));
+        let sname = service_name(&name)?;
+        let created = node
+            .service_builder(&sname)
+            .event()
+            .deadline(deadline)
+            .notifier_dead_event(EventId::new(HEARTBEAT_NOTIFIER_DEAD_EVENT))
+            .open_or_create();
+        let service = match created {
+            Ok(s) => s,
+            // Created earlier with other settings (a stage started before its supervisor):
+            // the WaitSet deadline still works, only the notifier-side report is missing.
+            Err(_) => node
+                .service_builder(&sname)
+                .event()
+                .open_or_create()
+                .map_err(|e| err("heartbeat event service", &name, e))?,
+        };
+        let listener = service
+            .listener_builder()
+            .create()
+            .map_err(|e| err("heartbeat listener", &name, e))?;
+        Ok(Self { listener, name })
+    }
+
+    /// The listener, to attach to a `WaitSet`.
+    pub fn listener(&self) -> &Listener<Svc> {
+        &self.listener
+    }
+
+    /// The deadline the service was created with (`None` if someone else created it without).
+    pub fn service_deadline(&self) -> Option<Duration> {
+        self.listener.deadline()
+    }
+
+    /// Drains the pending notifications; returns (beats, notifier-dead events).
+    pub fn drain(&self) -> Result<(u64, u64), IpcError> {
+        let mut beats = 0;
+        let mut dead = 0;
+        self.listener
+            .try_wait(|a| {
+                if a.id.as_value() == HEARTBEAT_NOTIFIER_DEAD_EVENT {
+                    dead += a.count;
+                } else {
+                    beats += a.count;
+                }
+            })
+            .map_err(|e| err("heartbeat drain", &self.name, e))?;
+        Ok((beats, dead))
+    }
+}
+
 /// Publishes frames: loans a sample in shared memory, lets the caller write pixels straight
 /// into it, sends, and wakes waiting subscribers.
 pub struct FramePublisher {
@@ -505,5 +577,69 @@ mod request_response_tests {
         drop(pending);
         let pending = client.send(&req).unwrap();
         assert_eq!(pending.number_of_server_connections(), 0);
+    }
+}
+
+#[cfg(test)]
+mod heartbeat_tests {
+    use super::*;
+    use crate::{Heartbeat, FORMAT_VERSION};
+    use bytemuck::Zeroable;
+
+    #[test]
+    fn waitset_deadline_fires_when_beats_stop() {
+        init_logging();
+        let ns = format!("hb{}", std::process::id());
+        let node = create_named_node("hbtest").unwrap();
+        let deadline = Duration::from_millis(150);
+        let hb = HeartbeatListener::new(&node, &ns, StageId::Probe, deadline).unwrap();
+        assert_eq!(hb.service_deadline(), Some(deadline));
+        // The stage side: an ordinary message publisher, whose notifier beats on the service.
+        let publisher =
+            MessagePublisher::<Heartbeat>::new(&node, &crate::heartbeat(&ns, StageId::Probe)).unwrap();
+        let waitset = WaitSetBuilder::new().create::<Svc>().unwrap();
+        let guard = waitset.attach_deadline(hb.listener(), deadline).unwrap();
+        let mut beat = Heartbeat::zeroed();
+        beat.format_version = FORMAT_VERSION;
+        beat.stage = StageId::Probe as u32;
+        let (mut missed, mut events) = (0, 0);
+        let start = std::time::Instant::now();
+        // Beat every 30 ms for 600 ms: no deadline may be missed.
+        while start.elapsed() < Duration::from_millis(600) {
+            publisher.publish(&beat).unwrap();
+            waitset
+                .wait_and_process_once_with_timeout(
+                    |id| {
+                        if id.has_missed_deadline(&guard) {
+                            missed += 1;
+                        } else if id.has_event_from(&guard) {
+                            events += 1;
+                        }
+                        CallbackProgression::Continue
+                    },
+                    Duration::from_millis(30),
+                )
+                .unwrap();
+            let _ = hb.drain().unwrap();
+        }
+        assert_eq!(missed, 0, "beating stage missed its deadline");
+        assert!(events > 0);
+        // Stop beating: the deadline fires.
+        let stopped = std::time::Instant::now();
+        while missed == 0 && stopped.elapsed() < Duration::from_secs(10) {
+            waitset
+                .wait_and_process_once_with_timeout(
+                    |id| {
+                        if id.has_missed_deadline(&guard) {
+                            missed += 1;
+                        }
+                        CallbackProgression::Continue
+                    },
+                    Duration::from_millis(50),
+                )
+                .unwrap();
+        }
+        assert!(missed > 0, "silent stage not detected");
+        assert!(stopped.elapsed() >= Duration::from_millis(100));
     }
 }
