@@ -31,6 +31,8 @@ pub struct SupervisorConfig {
     pub restart_window_s: u64,
     /// SIGTERM to SIGKILL grace at shutdown.
     pub stop_grace_ms: u64,
+    /// After a safe stop, every stage must stay healthy this long before the run resumes.
+    pub resume_settle_ms: u64,
 }
 
 impl Default for SupervisorConfig {
@@ -45,6 +47,7 @@ impl Default for SupervisorConfig {
             max_restarts: 10,
             restart_window_s: 60,
             stop_grace_ms: 3_000,
+            resume_settle_ms: 500,
         }
     }
 }
@@ -102,5 +105,6 @@ impl SupervisorConfig {
         v.range_u32("supervisor.max_restarts", self.max_restarts, 0, 10_000);
         v.range_u64("supervisor.restart_window_s", self.restart_window_s, 1, 86_400);
         v.range_u64("supervisor.stop_grace_ms", self.stop_grace_ms, 10, 60_000);
+        v.range_u64("supervisor.resume_settle_ms", self.resume_settle_ms, 0, 600_000);
     }
 }
