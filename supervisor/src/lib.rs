@@ -3,5 +3,6 @@
 
 pub mod child;
 pub mod observe;
+pub mod safety;
 pub mod supervise;
 pub mod systemd;

@@ -133,6 +133,7 @@ fn main() -> ExitCode {
                 &RunOptions {
                     config_path: config,
                     duration,
+                    ..Default::default()
                 },
             ) {
                 Ok(summary) => {

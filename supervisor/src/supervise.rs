@@ -1,15 +1,23 @@
 //! `pepper run`: the supervision loop.
 
 use crate::child::{describe_exit, stage_binary, StageChild};
+use crate::safety::{needs_safe_stop, FailureKind, SafeState, SafetyEvent};
 use crate::systemd::SystemdNotifier;
+use iceoryx2::prelude::{CallbackProgression, SignalHandlingMode, WaitSetBuilder};
+use iceoryx2::waitset::WaitSetRunResult;
 use pepper_config::Config;
-use pepper_shared_types::ipc::{cleanup_dead_nodes, create_named_node, MessagePublisher, MessageSubscriber};
+use pepper_shared_types::ipc::{
+    cleanup_dead_nodes, create_named_node, HeartbeatListener, MessagePublisher, MessageSubscriber, Svc,
+};
 use pepper_shared_types::time::monotonic_ns;
 use pepper_shared_types::{
     Heartbeat, StageId, StageState, StageStatus, SupervisorStatus, FORMAT_VERSION, MAX_SUPERVISED_STAGES,
 };
 use std::collections::VecDeque;
 use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::Sender;
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 /// How long the loop sleeps between checks: bounds how fast a death is noticed.
@@ -33,11 +41,38 @@ pub enum SupervisorError {
 }
 
 /// Options of one run.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, Default)]
 pub struct RunOptions {
     pub config_path: PathBuf,
     /// Stop by itself after this long (demos and tests); `None` runs until SIGTERM/SIGINT.
     pub duration: Option<Duration>,
+    /// Set from another thread to stop the run (the chaos driver).
+    pub stop: Option<Arc<AtomicBool>>,
+    /// Receives what happens, stamped with the supervisor's clock (the chaos driver).
+    pub events: Option<Sender<RunEvent>>,
+}
+
+/// What the supervisor saw and did, for drivers that measure it.
+#[derive(Debug, Clone)]
+pub enum RunEvent {
+    Started {
+        stage: StageId,
+        pid: u32,
+        at: Instant,
+    },
+    Healthy {
+        stage: StageId,
+        pid: u32,
+        at: Instant,
+    },
+    Failed {
+        stage: StageId,
+        pid: u32,
+        kind: FailureKind,
+        reason: String,
+        at: Instant,
+    },
+    Safety(SafetyEvent),
 }
 
 /// What happened during a run.
@@ -45,6 +80,7 @@ pub struct RunOptions {
 pub struct RunSummary {
     pub restarts: Vec<(String, u32)>,
     pub stale_nodes_removed: u64,
+    pub safe_stops: u32,
 }
 
 /// Restart backoff: doubles from `initial` up to `max` with every consecutive failure.
@@ -124,6 +160,20 @@ struct Slot {
     last_exit: String,
 }
 
+/// A stage failure found in one pass of the loop (the process is already killed and reaped).
+struct Failure {
+    index: usize,
+    stage: StageId,
+    kind: FailureKind,
+    reason: String,
+}
+
+fn emit(opts: &RunOptions, event: RunEvent) {
+    if let Some(tx) = &opts.events {
+        let _ = tx.send(event);
+    }
+}
+
 /// Runs the process graph until told to stop.
 pub fn run(config: &Config, opts: &RunOptions) -> Result<RunSummary, SupervisorError> {
     let ns = config.ipc.namespace.clone();
@@ -140,11 +190,23 @@ pub fn run(config: &Config, opts: &RunOptions) -> Result<RunSummary, SupervisorE
     }
     let node = create_named_node("supervisor")?;
     let config_arg = opts.config_path.display().to_string();
+    let deadline = Duration::from_millis(sup.heartbeat_deadline_ms);
+    let startup = Duration::from_millis(sup.startup_timeout_ms);
+    let grace = Duration::from_millis(sup.stop_grace_ms);
+    if sup.stages.len() > MAX_SUPERVISED_STAGES {
+        return Err(SupervisorError::Setup(format!(
+            "at most {MAX_SUPERVISED_STAGES} stages can be supervised"
+        )));
+    }
+    // The heartbeat event services are created here, before any stage runs, so that they carry
+    // the liveness deadline and the notifier-dead event.
+    let mut listeners = Vec::new();
     let mut slots = Vec::new();
     for name in &sup.stages {
         let stage = StageId::from_name(name)
             .ok_or_else(|| SupervisorError::Setup(format!("unknown stage {name}")))?;
         let binary = stage_binary(name).map_err(SupervisorError::Setup)?;
+        listeners.push(HeartbeatListener::new(&node, &ns, stage, deadline)?);
         slots.push(Slot {
             name: name.clone(),
             stage,
@@ -164,14 +226,20 @@ pub fn run(config: &Config, opts: &RunOptions) -> Result<RunSummary, SupervisorE
             last_exit: String::new(),
         });
     }
-    let deadline = Duration::from_millis(sup.heartbeat_deadline_ms);
-    let startup = Duration::from_millis(sup.startup_timeout_ms);
-    let grace = Duration::from_millis(sup.stop_grace_ms);
-    if slots.len() > MAX_SUPERVISED_STAGES {
-        return Err(SupervisorError::Setup(format!(
-            "at most {MAX_SUPERVISED_STAGES} stages can be supervised"
-        )));
+    let waitset = WaitSetBuilder::new()
+        .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
+        .create::<Svc>()
+        .map_err(|e| SupervisorError::Setup(format!("iceoryx2 waitset: {e:?}")))?;
+    let mut guards = Vec::new();
+    for l in &listeners {
+        // The WaitSet wakes us when a stage's heartbeat event has been silent for `deadline`.
+        guards.push(
+            waitset
+                .attach_deadline(l.listener(), deadline)
+                .map_err(|e| SupervisorError::Setup(format!("iceoryx2 waitset deadline: {e:?}")))?,
+        );
     }
+    let mut safety = SafeState::new(&node, config)?;
     let status_pub =
         MessagePublisher::<SupervisorStatus>::new(&node, &pepper_shared_types::supervisor_status(&ns))?;
     let mut systemd = SystemdNotifier::from_env();
@@ -179,26 +247,106 @@ pub fn run(config: &Config, opts: &RunOptions) -> Result<RunSummary, SupervisorE
     let mut last_status = began - STATUS_PERIOD;
     let mut all_healthy_logged = false;
     let outcome = loop {
-        if node.wait(POLL).is_err() {
+        if node.wait(Duration::ZERO).is_err() {
             log::info!("termination requested: stopping all stages");
+            break Ok(());
+        }
+        if opts.stop.as_ref().is_some_and(|s| s.load(Ordering::Relaxed)) {
+            log::info!("stop requested: stopping all stages");
             break Ok(());
         }
         if opts.duration.is_some_and(|d| began.elapsed() >= d) {
             log::info!("run duration reached: stopping all stages");
             break Ok(());
         }
+        let mut missed = vec![false; slots.len()];
+        let waited = waitset.wait_and_process_once_with_timeout(
+            |id| {
+                for (i, g) in guards.iter().enumerate() {
+                    if id.has_missed_deadline(g) {
+                        missed[i] = true;
+                    }
+                }
+                CallbackProgression::Continue
+            },
+            POLL,
+        );
+        match waited {
+            Ok(WaitSetRunResult::TerminationRequest) => {
+                log::info!("termination requested: stopping all stages");
+                break Ok(());
+            }
+            Ok(_) => {}
+            Err(e) => {
+                log::warn!("waitset: {e:?}");
+                std::thread::sleep(POLL);
+            }
+        }
         let now = Instant::now();
-        let mut failure = None;
-        for slot in &mut slots {
-            if let Err(e) = supervise_slot(slot, now, deadline, startup) {
-                failure = Some(e);
+        safety.poll_arm_state();
+        for (l, slot) in listeners.iter().zip(&slots) {
+            match l.drain() {
+                Ok((_, dead)) if dead > 0 => {
+                    log::info!("iceoryx2 reports the heartbeat notifier of {} dead", slot.name)
+                }
+                Ok(_) => {}
+                Err(e) => log::warn!("heartbeat events of {}: {e}", slot.name),
+            }
+        }
+        let mut failures = Vec::new();
+        for (i, slot) in slots.iter_mut().enumerate() {
+            if let Some(f) = check_slot(slot, i, now, missed[i], deadline, startup, opts) {
+                failures.push(f);
+            }
+        }
+        // The stop goes out before any cleanup or restart bookkeeping.
+        if !failures.is_empty() {
+            let picking = safety.pick_in_progress();
+            let reasons: Vec<String> = failures
+                .iter()
+                .filter(|f| needs_safe_stop(f.stage, f.kind, picking))
+                .map(|f| {
+                    let mid = if picking { " during a pick" } else { "" };
+                    format!("{} {}{mid}", f.stage.name(), f.reason)
+                })
+                .collect();
+            if !reasons.is_empty() {
+                let hwio_running = slots
+                    .iter()
+                    .any(|s| s.stage == StageId::Hwio && s.child.is_some());
+                let ev = safety.stop(&reasons.join("; "), hwio_running, now);
+                summary.safe_stops += 1;
+                emit(opts, RunEvent::Safety(ev));
+            }
+        }
+        let mut escalation = None;
+        for f in failures {
+            if let Err(e) = after_failure(&mut slots[f.index], now) {
+                escalation = Some(e);
                 break;
             }
         }
-        if let Some(e) = failure {
+        if let Some(e) = escalation {
+            let hwio_running = slots
+                .iter()
+                .any(|s| s.stage == StageId::Hwio && s.child.is_some());
+            let ev = safety.stop(&format!("escalation: {e}"), hwio_running, now);
+            emit(opts, RunEvent::Safety(ev));
+            summary.safe_stops += 1;
             break Err(e);
         }
+        let hold_hwio = safety.holds_controller();
+        for slot in &mut slots {
+            if slot.stage == StageId::Hwio && hold_hwio {
+                // The supervisor's own stop connection is open: one controller client at a time.
+                continue;
+            }
+            start_if_due(slot, now, opts);
+        }
         let healthy = slots.iter().all(|s| s.healthy);
+        for ev in safety.poll(healthy, now) {
+            emit(opts, RunEvent::Safety(ev));
+        }
         if healthy && !all_healthy_logged {
             log::info!(
                 "all {} stages healthy after {:.2} s",
@@ -210,7 +358,7 @@ pub fn run(config: &Config, opts: &RunOptions) -> Result<RunSummary, SupervisorE
         all_healthy_logged = healthy;
         // The loop running is the supervisor being healthy: stage failures are its job.
         systemd.watchdog(now);
-        systemd.status(&summary_line(&slots));
+        systemd.status(&summary_line(&slots, safety.is_stopped()));
         if now.duration_since(last_status) >= STATUS_PERIOD {
             last_status = now;
             let status = status_message(&slots, began, healthy);
@@ -220,6 +368,26 @@ pub fn run(config: &Config, opts: &RunOptions) -> Result<RunSummary, SupervisorE
         }
     };
     systemd.stopping();
+    if slots.iter().any(|s| s.stage == StageId::Hwio) {
+        // The arm is stopped before its driver is: hwio gets the SafetyCommand, then SIGTERM.
+        let hwio_running = slots
+            .iter()
+            .any(|s| s.stage == StageId::Hwio && s.child.is_some());
+        if !safety.is_stopped() {
+            let ev = safety.stop("supervisor shutting down", hwio_running, Instant::now());
+            emit(opts, RunEvent::Safety(ev));
+        }
+        if let Some(report) = safety.finish(Duration::from_millis(config.arm.call_timeout_ms * 4)) {
+            emit(
+                opts,
+                RunEvent::Safety(SafetyEvent::DirectStopDone {
+                    report,
+                    at: Instant::now(),
+                }),
+            );
+        }
+    }
+    drop(guards);
     for slot in slots.iter_mut().rev() {
         if let Some(mut child) = slot.child.take() {
             if let Some(status) = child.stop(grace) {
@@ -242,7 +410,7 @@ fn slot_state(slot: &Slot) -> StageState {
 }
 
 /// One line for systemd's STATUS=: "6/6 healthy" or which stages are not.
-fn summary_line(slots: &[Slot]) -> String {
+fn summary_line(slots: &[Slot], safe_stopped: bool) -> String {
     let healthy = slots.iter().filter(|s| s.healthy).count();
     let mut line = format!("{healthy}/{} stages healthy", slots.len());
     let others: Vec<String> = slots
@@ -253,6 +421,9 @@ fn summary_line(slots: &[Slot]) -> String {
     if !others.is_empty() {
         line.push_str(": ");
         line.push_str(&others.join(", "));
+    }
+    if safe_stopped {
+        line.push_str("; arm in safe stop");
     }
     line
 }
@@ -280,89 +451,141 @@ fn status_message(slots: &[Slot], began: Instant, all_healthy: bool) -> Supervis
     msg
 }
 
-fn supervise_slot(
+/// Reads the stage's heartbeats and decides whether it failed: exited, stopped beating past the
+/// deadline (`missed_deadline`, from the WaitSet), or never beat within the startup timeout.
+/// A failed stage is killed (its whole process group) and reaped here.
+fn check_slot(
     slot: &mut Slot,
+    index: usize,
     now: Instant,
+    missed_deadline: bool,
     deadline: Duration,
     startup: Duration,
-) -> Result<(), SupervisorError> {
+    opts: &RunOptions,
+) -> Option<Failure> {
     // Heartbeats count only from the process we started (a stale one from before a restart
     // must not make a hung stage look alive).
     let pid = slot.child.as_ref().map(|c| c.pid());
+    let mut beat_now = false;
     while let Ok(Some(hb)) = slot.heartbeats.receive() {
         if hb.validate().is_ok() && Some(hb.pid) == pid {
             if !slot.healthy {
                 log::info!("{} healthy (pid {})", slot.name, hb.pid);
+                emit(
+                    opts,
+                    RunEvent::Healthy {
+                        stage: slot.stage,
+                        pid: hb.pid,
+                        at: now,
+                    },
+                );
             }
             slot.last_beat = Some(now);
             slot.healthy = true;
+            beat_now = true;
         }
     }
-    let mut failed = None;
-    if let Some(child) = slot.child.as_mut() {
-        if let Some(status) = child.try_wait() {
-            failed = Some(describe_exit(status));
-        } else if slot.healthy && slot.last_beat.is_some_and(|t| now.duration_since(t) > deadline) {
-            failed = Some(format!("no heartbeat for {} ms (hung)", deadline.as_millis()));
-        } else if !slot.healthy && now.duration_since(child.started) > startup {
-            failed = Some(format!(
+    let child = slot.child.as_mut()?;
+    let (kind, reason) = if let Some(status) = child.try_wait() {
+        (FailureKind::Died, describe_exit(status))
+    } else if slot.healthy && missed_deadline && !beat_now {
+        (
+            FailureKind::Hung,
+            format!("no heartbeat for {} ms (hung)", deadline.as_millis()),
+        )
+    } else if !slot.healthy && now.duration_since(child.started) > startup {
+        (
+            FailureKind::StartupTimeout,
+            format!(
                 "no heartbeat within the startup timeout of {} ms",
                 startup.as_millis()
-            ));
-        }
+            ),
+        )
+    } else {
+        return None;
+    };
+    let mut child = slot.child.take()?;
+    let ran_for = child.started.elapsed();
+    let pid = child.pid();
+    child.kill();
+    log::warn!("{} (pid {pid}) failed: {reason}", slot.name);
+    if ran_for > Duration::from_secs(30) {
+        slot.backoff.reset();
     }
-    if let Some(reason) = failed {
-        if let Some(mut child) = slot.child.take() {
-            let ran_for = child.started.elapsed();
-            child.kill();
-            log::warn!("{} (pid {}) failed: {reason}", slot.name, child.pid());
-            if ran_for > Duration::from_secs(30) {
-                slot.backoff.reset();
-            }
-        }
-        // The dead process's iceoryx2 node still holds its ports: free them so the restarted
-        // stage and its peers reattach cleanly.
-        match cleanup_dead_nodes() {
-            Ok(n) if n > 0 => log::info!("removed {n} stale iceoryx2 node(s) after {} died", slot.name),
-            Ok(_) => {}
-            Err(e) => log::warn!("dead-node cleanup failed: {e}"),
-        }
-        slot.healthy = false;
-        slot.last_beat = None;
-        slot.last_exit = reason.clone();
-        if !slot.window.allow(now) {
-            return Err(SupervisorError::RestartLimit {
-                stage: slot.name.clone(),
-                restarts: slot.window.count(),
-                window_s: slot.window.window.as_secs(),
-                last_exit: reason,
-            });
-        }
-        let delay = slot.backoff.next_delay();
-        log::info!("restarting {} in {} ms", slot.name, delay.as_millis());
-        slot.next_start = Some(now + delay);
+    slot.healthy = false;
+    slot.last_beat = None;
+    slot.last_exit = reason.clone();
+    emit(
+        opts,
+        RunEvent::Failed {
+            stage: slot.stage,
+            pid,
+            kind,
+            reason: reason.clone(),
+            at: now,
+        },
+    );
+    Some(Failure {
+        index,
+        stage: slot.stage,
+        kind,
+        reason,
+    })
+}
+
+/// Frees the dead process's iceoryx2 resources and schedules the restart (or escalates).
+fn after_failure(slot: &mut Slot, now: Instant) -> Result<(), SupervisorError> {
+    // The dead process's node still holds its ports: free them so the restarted stage and its
+    // peers reattach cleanly (this also makes iceoryx2 emit the notifier-dead event).
+    match cleanup_dead_nodes() {
+        Ok(n) if n > 0 => log::info!("removed {n} stale iceoryx2 node(s) after {} died", slot.name),
+        Ok(_) => {}
+        Err(e) => log::warn!("dead-node cleanup failed: {e}"),
     }
-    if slot.child.is_none() && slot.next_start.is_some_and(|t| now >= t) {
-        slot.next_start = None;
-        let restarts = if slot.last_exit.is_empty() {
-            0
-        } else {
-            slot.restarts + 1
-        };
-        match StageChild::spawn(&slot.name, &slot.binary, &slot.args, restarts) {
-            Ok(child) => {
-                log::info!("started {} (pid {})", slot.name, child.pid());
-                slot.restarts = restarts;
-                slot.child = Some(child);
-            }
-            Err(e) => {
-                log::error!("cannot start {}: {e}", slot.name);
-                slot.last_exit = format!("spawn failed: {e}");
-                slot.next_start = Some(now + slot.backoff.next_delay());
-            }
-        }
+    if !slot.window.allow(now) {
+        return Err(SupervisorError::RestartLimit {
+            stage: slot.name.clone(),
+            restarts: slot.window.count(),
+            window_s: slot.window.window.as_secs(),
+            last_exit: slot.last_exit.clone(),
+        });
     }
+    let delay = slot.backoff.next_delay();
+    log::info!("restarting {} in {} ms", slot.name, delay.as_millis());
+    slot.next_start = Some(now + delay);
     Ok(())
+}
+
+fn start_if_due(slot: &mut Slot, now: Instant, opts: &RunOptions) {
+    if slot.child.is_some() || slot.next_start.is_none_or(|t| now < t) {
+        return;
+    }
+    slot.next_start = None;
+    let restarts = if slot.last_exit.is_empty() {
+        0
+    } else {
+        slot.restarts + 1
+    };
+    match StageChild::spawn(&slot.name, &slot.binary, &slot.args, restarts) {
+        Ok(child) => {
+            log::info!("started {} (pid {})", slot.name, child.pid());
+            emit(
+                opts,
+                RunEvent::Started {
+                    stage: slot.stage,
+                    pid: child.pid(),
+                    at: now,
+                },
+            );
+            slot.restarts = restarts;
+            slot.child = Some(child);
+        }
+        Err(e) => {
+            log::error!("cannot start {}: {e}", slot.name);
+            slot.last_exit = format!("spawn failed: {e}");
+            slot.next_start = Some(now + slot.backoff.next_delay());
+        }
+    }
 }
 
 #[cfg(test)]

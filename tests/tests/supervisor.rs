@@ -151,3 +151,50 @@ fn status_shows_pids_states_and_restarts() {
     run.signal(Signal::SIGTERM);
     assert!(run.wait_exit(GENEROUS).success());
 }
+
+#[test]
+fn sigstopped_stage_is_detected_by_its_heartbeat_deadline_killed_and_restarted() {
+    let ns = unique_namespace("sigstop");
+    let toml = config(&ns).replace("heartbeat_deadline_ms = 3000", "heartbeat_deadline_ms = 600");
+    let cfg = write_config("sigstop", &toml);
+    let cfg_s = cfg.display().to_string();
+    let mut run = Spawned::new(
+        &bin_dir().join("pepper"),
+        &["run", "--config", &cfg_s],
+        &repo_root(),
+    );
+    let probe_line = run.wait_for("probe started", GENEROUS, |l| l.contains("started probe (pid"));
+    let probe_pid = started_pid(&probe_line).expect("pid");
+    run.wait_for("all healthy", GENEROUS, |l| l.contains("all 2 stages healthy"));
+    let stopped_at = Instant::now();
+    nix::sys::signal::kill(nix::unistd::Pid::from_raw(probe_pid), Signal::SIGSTOP).expect("stop");
+    let hung = run.wait_for("hang detected", GENEROUS, |l| {
+        l.contains(&format!("probe (pid {probe_pid}) failed"))
+    });
+    let detected_after = stopped_at.elapsed();
+    assert!(hung.contains("no heartbeat for 600 ms (hung)"), "{hung}");
+    assert!(
+        detected_after >= Duration::from_millis(500),
+        "a hang is a missed deadline, not a guess: detected after {detected_after:?}"
+    );
+    // Lost heartbeats put the arm into the safe state (here: no hwio, the command is published).
+    run.wait_for("safe stop for the hang", GENEROUS, |l| {
+        l.contains("SAFE STOP (probe no heartbeat")
+    });
+    run.wait_for("probe restarted", GENEROUS, |l| {
+        l.contains("started probe (pid") && started_pid(l) != Some(probe_pid)
+    });
+    run.wait_for("probe healthy again", GENEROUS, |l| l.contains("probe healthy"));
+    run.wait_for("resume", GENEROUS, |l| {
+        l.contains("every stage healthy again: Resume")
+    });
+    assert!(
+        !std::path::Path::new(&format!("/proc/{probe_pid}")).exists()
+            || std::fs::read_to_string(format!("/proc/{probe_pid}/stat"))
+                .map(|s| s.contains(") Z "))
+                .unwrap_or(true),
+        "the hung process was killed"
+    );
+    run.signal(Signal::SIGTERM);
+    assert!(run.wait_exit(GENEROUS).success());
+}
