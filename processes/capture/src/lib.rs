@@ -6,6 +6,9 @@
 //! [`FrameMeta`] and publishes: no intermediate frame buffer on the hot path, and the same
 //! path for the synthetic pattern, the simulated world and the real camera.
 
+#[cfg(feature = "realsense")]
+pub mod realsense;
+pub mod recovery;
 pub mod synthetic;
 
 use pepper_config::{CameraBackend, Config};
@@ -91,6 +94,12 @@ pub trait FrameSource {
     /// is `width * height * 3` bytes, `depth_z16` is `width * height * 2` bytes (little-endian
     /// depth units, 0 = no depth).
     fn next_frame(&mut self, color_rgb8: &mut [u8], depth_z16: &mut [u8]) -> Result<FrameMeta, CaptureError>;
+
+    /// Hardware resets the source did to recover a stuck device (reported in the stage's
+    /// statistics).
+    fn device_resets(&self) -> u64 {
+        0
+    }
 }
 
 /// Opens the backend the configuration names.
@@ -100,8 +109,14 @@ pub fn open_source(config: &Config) -> Result<Box<dyn FrameSource>, CaptureError
         CameraBackend::Sim => Err(CaptureError::Unsupported(
             "camera.backend = \"sim\" needs the simulated world, which this build does not have yet".into(),
         )),
+        #[cfg(feature = "realsense")]
+        CameraBackend::Realsense | CameraBackend::Bag => {
+            Ok(Box::new(realsense::RealsenseSource::open(&config.camera)?))
+        }
+        #[cfg(not(feature = "realsense"))]
         CameraBackend::Realsense | CameraBackend::Bag => Err(CaptureError::Unsupported(format!(
-            "camera.backend = {:?} needs the `realsense` cargo feature, which this build does not have",
+            "camera.backend = {:?} needs the `realsense` cargo feature (scripts/setup-realsense.sh, then \
+             cargo build --features pepper-capture/realsense), which this build does not have",
             config.camera.backend
         ))),
     }

@@ -15,17 +15,56 @@ use std::time::Duration;
 struct Cli {
     #[command(flatten)]
     stage: StageArgs,
+    #[command(subcommand)]
+    command: Option<Command>,
+}
+
+#[derive(clap::Subcommand)]
+enum Command {
+    /// Record the live RealSense camera into a .bag (replays with camera.backend = "bag").
+    Record {
+        #[arg(long)]
+        out: std::path::PathBuf,
+        #[arg(long, default_value_t = 10.0)]
+        seconds: f64,
+    },
 }
 
 fn main() {
     init_stage_logging();
     let cli = Cli::parse();
     let config = cli.stage.load_or_exit("capture");
+    if let Some(Command::Record { out, seconds }) = &cli.command {
+        std::process::exit(match record(&config, out, *seconds) {
+            Ok(()) => 0,
+            Err(e) => {
+                log::error!("{e:#}");
+                1
+            }
+        });
+    }
     let _trace = pepper_shared_types::stage::init_tracing(cli.stage.trace.as_deref());
     if let Err(e) = run(&config) {
         log::error!("{e:#}");
         std::process::exit(1);
     }
+}
+
+#[cfg(feature = "realsense")]
+fn record(config: &pepper_config::Config, out: &std::path::Path, seconds: f64) -> anyhow::Result<()> {
+    let n = pepper_capture::realsense::record_bag(&config.camera, out, seconds, &mut |frames, t| {
+        log::info!("recording: {frames} framesets, {t:.1} s of {seconds:.1} s")
+    })?;
+    log::info!("recorded {n} framesets to {}", out.display());
+    Ok(())
+}
+
+#[cfg(not(feature = "realsense"))]
+fn record(_config: &pepper_config::Config, _out: &std::path::Path, _seconds: f64) -> anyhow::Result<()> {
+    anyhow::bail!(
+        "recording needs the `realsense` cargo feature (scripts/setup-realsense.sh, then cargo build \
+         --features pepper-capture/realsense)"
+    )
 }
 
 fn run(config: &pepper_config::Config) -> anyhow::Result<()> {
@@ -84,6 +123,7 @@ fn run(config: &pepper_config::Config) -> anyhow::Result<()> {
             Err(CaptureError::Timeout(why)) => {
                 timeouts += 1;
                 runtime.custom[0] = timeouts;
+                runtime.custom[1] = source.device_resets();
                 log::warn!("frame timeout ({timeouts} so far): {why}");
             }
             Err(e) => return Err(e.into()),
