@@ -42,6 +42,15 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Record the live RealSense camera into a .bag (runs `pepper-capture record`).
+    Record {
+        #[arg(long, default_value = DEFAULT_CONFIG_PATH)]
+        config: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long, default_value_t = 10.0)]
+        seconds: f64,
+    },
     /// Configuration tools.
     Config {
         #[command(subcommand)]
@@ -69,6 +78,32 @@ fn main() -> ExitCode {
     pepper_shared_types::stage::init_stage_logging();
     let cli = Cli::parse();
     match cli.command {
+        Command::Record { config, out, seconds } => {
+            let capture = match pepper_supervisor::child::stage_binary("capture") {
+                Ok(p) => p,
+                Err(e) => {
+                    eprintln!("{e}");
+                    return ExitCode::FAILURE;
+                }
+            };
+            let status = std::process::Command::new(capture)
+                .arg("--config")
+                .arg(&config)
+                .arg("record")
+                .arg("--out")
+                .arg(&out)
+                .arg("--seconds")
+                .arg(seconds.to_string())
+                .status();
+            match status {
+                Ok(s) if s.success() => ExitCode::SUCCESS,
+                Ok(_) => ExitCode::FAILURE,
+                Err(e) => {
+                    eprintln!("cannot run pepper-capture: {e}");
+                    ExitCode::FAILURE
+                }
+            }
+        }
         Command::Config {
             command: ConfigCommand::Check { file },
         } => match pepper_config::load(&file) {
