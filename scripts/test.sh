@@ -9,13 +9,21 @@ export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-/var/tmp/pepper-harvester-target}"
 export CARGO_TERM_COLOR="${CARGO_TERM_COLOR:-never}"
 
 bash scripts/setup.sh
+# The RealSense backend is built and tested too (bag playback; no camera needed). Its
+# librealsense comes from PyPI's pyrealsense2 wheel unless the system has one.
+if ! pkg-config --exists realsense2 2>/dev/null; then
+  PKG_CONFIG_PATH="$(bash scripts/setup-realsense.sh)${PKG_CONFIG_PATH:+:$PKG_CONFIG_PATH}"
+  export PKG_CONFIG_PATH
+fi
+# One feature set for every command, so nothing is rebuilt between them.
+FEATURES=(--features pepper-capture/realsense,pepper-integration-tests/realsense)
 echo "[test] cargo fmt --check"
 cargo fmt --all -- --check
 echo "[test] cargo clippy"
-cargo clippy --workspace --all-targets -- -D warnings
+cargo clippy --workspace --all-targets "${FEATURES[@]}" -- -D warnings
 echo "[test] building binaries (the integration tests spawn them)"
-cargo build --workspace --bins
+cargo build --workspace --bins "${FEATURES[@]}"
 echo "[test] systemd unit"
 bash deploy/systemd/verify.sh "$CARGO_TARGET_DIR/debug/pepper"
 echo "[test] cargo test"
-cargo test --workspace
+cargo test --workspace "${FEATURES[@]}"

@@ -133,6 +133,14 @@ impl Spawned {
         }
     }
 
+    /// The next line if one is already there (never waits).
+    pub fn try_line(&mut self) -> Option<String> {
+        let line = self.lines.try_recv().ok()?;
+        eprintln!("  | {line}");
+        self.seen.push(line.clone());
+        Some(line)
+    }
+
     pub fn pid(&self) -> i32 {
         self.child.id() as i32
     }
