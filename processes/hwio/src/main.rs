@@ -51,7 +51,9 @@ fn run(config: &pepper_config::Config) -> anyhow::Result<()> {
         }
         runtime.tick();
         // Sleeps until the next arm-state publication, waking at once for a safety command.
-        safety.wait(next_state.saturating_duration_since(Instant::now()).min(period))?;
+        // (At least 1 ms: a zero timeout on the listener's socket means wait forever.)
+        let nap = next_state.saturating_duration_since(Instant::now()).min(period);
+        safety.wait(nap.max(Duration::from_millis(1)))?;
         while let Some(cmd) = safety.receive()? {
             runtime.count_in();
             if let Err(r) = cmd.validate() {
@@ -111,7 +113,10 @@ fn run(config: &pepper_config::Config) -> anyhow::Result<()> {
                 Event::Stopped(Err(e)) => log::error!("{e}"),
                 Event::Resumed => log::info!("back at the initial pose; accepting picks"),
                 Event::ResumeFailed(why) => log::error!("resume failed, still stopped: {why}"),
-                Event::Fatal(why) => fatal = Some(why),
+                // The first reason is the real one (the worker ends right after it).
+                Event::Fatal(why) => {
+                    fatal.get_or_insert(why);
+                }
             }
         }
         runtime.custom = outcome_counts;

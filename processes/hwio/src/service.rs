@@ -526,12 +526,13 @@ impl Worker {
     }
 
     fn fatal(&mut self, why: String) {
-        // Best effort: a controller that answers again gets the stop, the board too.
-        if let Err(e) = self.safe_stop() {
-            log::warn!("{e}");
-        }
+        // Best effort: whichever end still answers gets its stop.
+        let stopped = match self.safe_stop() {
+            Ok(()) => "arm StopMotion and end-effector STOP sent".to_string(),
+            Err(e) => e,
+        };
         self.status.set_phase(PickPhase::SafeStop);
-        self.emit(Event::Fatal(why));
+        self.emit(Event::Fatal(format!("{why}; {stopped}")));
     }
 
     fn safe_stop(&mut self) -> Result<(), String> {
