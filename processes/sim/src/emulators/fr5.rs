@@ -387,6 +387,12 @@ impl Fr5Emulator {
         self.shared.lock().corrupt_frames = n;
     }
 
+    /// The controller goes away for good (a power cut): connections close, nothing answers.
+    pub fn power_off(&self) {
+        self.shared.lock().powered_off = true;
+        self.shared.generation.fetch_add(1, Ordering::SeqCst);
+    }
+
     /// Whether a forbidden introspection call powered the controller off.
     pub fn powered_off(&self) -> bool {
         self.shared.lock().powered_off
