@@ -1,0 +1,500 @@
+//! The real `pepper-hwio` binary against both emulators started in this test process (the
+//! FR5 controller on loopback TCP, the STM32 board on a pty linked at `effector.device`),
+//! driven through the pick request-response service and the safety topic exactly as
+//! planning and the supervisor drive it.
+//!
+//! Needs `cargo build -p pepper-hwio -p pepper-supervisor --bins` first.
+
+use pepper_hwio::effector::protocol::Command as BoardCommand;
+use pepper_integration_tests::*;
+use pepper_shared_types::ipc::{
+    create_named_node, init_logging, MessagePublisher, MessageSubscriber, PendingRequest, RequestClient, Svc,
+};
+use pepper_shared_types::{
+    ArmState, PickOutcome, PickPhase, PickRequest, PickResult, SafetyCommand, SafetyCommandKind,
+    ARM_FLAG_CONNECTED, ARM_FLAG_EFFECTOR_OK, ARM_FLAG_MOVING, ARM_FLAG_STREAM_FRESH, FORMAT_VERSION,
+};
+use pepper_sim::emulators::{EmulatorRig, HarvestPhysicsConfig, InMemoryField, Junction};
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+const TIME_SCALE: f64 = 8.0;
+const FRUIT_A: [f64; 3] = [150.0, 600.0, 400.0];
+const FRUIT_B: [f64; 3] = [320.0, 650.0, 300.0];
+
+struct Harness {
+    rig: EmulatorRig,
+    hwio: Spawned,
+    node: iceoryx2::prelude::Node<Svc>,
+    client: RequestClient<PickRequest, PickResult>,
+    safety: MessagePublisher<SafetyCommand>,
+    arm_state: MessageSubscriber<ArmState>,
+    next_id: u64,
+    safety_seq: u64,
+    /// Every arm state received so far.
+    states: Vec<ArmState>,
+    _dir: PathBuf,
+}
+
+fn emulator_config(test: &str) -> (pepper_config::Config, PathBuf) {
+    let dir = std::env::temp_dir().join(format!("pepper-hwio-{}-{test}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    let mut c = pepper_config::Config::default();
+    c.arm.controller_host = "127.0.0.1".into();
+    c.arm.rpc_port = 0; // any free port; the hwio config gets the real ones
+    c.arm.state_port = 0;
+    c.effector.device = dir.join("effector-tty").to_string_lossy().into();
+    c.sim.time_scale = TIME_SCALE;
+    (c, dir)
+}
+
+fn start(test: &str) -> Harness {
+    init_logging();
+    let (emu_cfg, dir) = emulator_config(test);
+    let field = InMemoryField::new(vec![
+        Junction {
+            fruit_id: 11,
+            position_base_mm: FRUIT_A,
+            occlusion: 0,
+            harvested: false,
+        },
+        Junction {
+            fruit_id: 12,
+            position_base_mm: FRUIT_B,
+            occlusion: 0,
+            harvested: false,
+        },
+    ]);
+    // No pushes or damage: the test asserts the ground truth of a clean pick.
+    let physics = HarvestPhysicsConfig {
+        push_probability: [0.0; 4],
+        damage_probability: [0.0; 4],
+        basket_center_mm: emu_cfg.arm.basket_center_mm,
+        ..Default::default()
+    };
+    let rig = EmulatorRig::start_with(&emu_cfg, Box::new(field), physics).expect("start the emulators");
+    let ns = unique_namespace(&format!("hw{test}"));
+    let toml = format!(
+        r#"
+[ipc]
+namespace = "{ns}"
+[arm]
+controller_host = "127.0.0.1"
+rpc_port = {rpc}
+state_port = {state}
+call_timeout_ms = 5000
+stream_stale_ms = 1500
+motion_timeout_ms = 120000
+link_loss_ms = 2000
+[effector]
+device = "{device}"
+actuation_timeout_ms = 20000
+[sim]
+time_scale = {TIME_SCALE}
+[supervisor]
+stages = ["sim", "hwio"]
+"#,
+        rpc = rig.fr5.rpc_addr().port(),
+        state = rig.fr5.state_addr().port(),
+        device = emu_cfg.effector.device,
+    );
+    let cfg = write_config(&format!("hwio-{test}"), &toml);
+    let node = create_named_node(&format!("hwiotest{test}")).expect("node");
+    let client = RequestClient::new(&node, &pepper_shared_types::pick(&ns)).expect("pick client");
+    let safety = MessagePublisher::new(&node, &pepper_shared_types::safety(&ns)).expect("safety publisher");
+    let arm_state = MessageSubscriber::new(&node, &pepper_shared_types::arm_state(&ns)).expect("arm state");
+    let mut hwio = Spawned::new(
+        &bin_dir().join("pepper-hwio"),
+        &["--config", &cfg.display().to_string()],
+        &repo_root(),
+    );
+    hwio.wait_for("hwio ready", GENEROUS, |l| l.contains("ready for picks"));
+    let mut h = Harness {
+        rig,
+        hwio,
+        node,
+        client,
+        safety,
+        arm_state,
+        next_id: 1,
+        safety_seq: 0,
+        states: Vec::new(),
+        _dir: dir,
+    };
+    let want = ARM_FLAG_CONNECTED | ARM_FLAG_STREAM_FRESH | ARM_FLAG_EFFECTOR_OK;
+    h.wait_state("arm state: connected, stream fresh, board ok", |s| {
+        s.flags & want == want && s.phase == PickPhase::Idle as u32
+    });
+    h
+}
+
+impl Harness {
+    fn drain_states(&mut self) {
+        while let Ok(Some(s)) = self.arm_state.receive() {
+            assert!(s.validate().is_ok(), "hwio published an invalid arm state: {s:?}");
+            self.states.push(s);
+        }
+    }
+
+    fn wait_state(&mut self, what: &str, pred: impl Fn(&ArmState) -> bool) -> ArmState {
+        let deadline = Instant::now() + GENEROUS;
+        loop {
+            let seen = self.states.len();
+            self.drain_states();
+            if let Some(s) = self.states[seen..].iter().find(|s| pred(s)) {
+                return *s;
+            }
+            assert!(Instant::now() < deadline, "timed out waiting for {what}");
+            let _ = self.arm_state.wait(Duration::from_millis(20));
+        }
+    }
+
+    fn send_pick(&mut self, target: [f64; 3]) -> (u64, PendingRequest<PickRequest, PickResult>) {
+        let id = self.next_id;
+        self.next_id += 1;
+        let req = PickRequest {
+            format_version: FORMAT_VERSION,
+            _pad: 0,
+            request_id: id,
+            track_id: 100 + id,
+            target_base_mm: target,
+            requested_time_ns: 0,
+        };
+        let pending = self.client.send(&req).expect("send the pick request");
+        assert_eq!(
+            pending.number_of_server_connections(),
+            1,
+            "hwio serves the pick service"
+        );
+        (id, pending)
+    }
+
+    fn wait_result(&mut self, id: u64, pending: &PendingRequest<PickRequest, PickResult>) -> PickResult {
+        let deadline = Instant::now() + GENEROUS;
+        loop {
+            if let Some(r) = self.client.receive(pending).expect("receive") {
+                assert!(r.validate().is_ok(), "{r:?}");
+                assert_eq!(r.request_id, id);
+                assert_eq!(r.track_id, 100 + id);
+                self.drain_states();
+                return r;
+            }
+            assert!(Instant::now() < deadline, "no result for pick {id}");
+            self.drain_states();
+            let _ = self.node.wait(Duration::from_millis(10));
+        }
+    }
+
+    fn pick(&mut self, target: [f64; 3]) -> PickResult {
+        let (id, pending) = self.send_pick(target);
+        self.wait_result(id, &pending)
+    }
+
+    fn safety(&mut self, kind: SafetyCommandKind) -> Instant {
+        self.safety_seq += 1;
+        let cmd = SafetyCommand {
+            format_version: FORMAT_VERSION,
+            kind: kind as u32,
+            sequence: self.safety_seq,
+            issued_time_ns: pepper_shared_types::time::monotonic_ns(),
+        };
+        let t = Instant::now();
+        self.safety.publish(&cmd).expect("publish the safety command");
+        t
+    }
+
+    fn board_actuations(&self) -> Vec<BoardCommand> {
+        self.rig
+            .board
+            .commands()
+            .into_iter()
+            .map(|(_, c)| c)
+            .filter(|c| !matches!(c, BoardCommand::Ping | BoardCommand::Status))
+            .collect()
+    }
+
+    fn home_distance_mm(&self) -> f64 {
+        let home = pepper_config::ArmConfig::default().initial_pose;
+        let at = self.rig.fr5.snapshot().tcp_pose;
+        (0..3).map(|i| (at[i] - home[i]).powi(2)).sum::<f64>().sqrt()
+    }
+}
+
+#[test]
+fn a_pick_request_runs_the_whole_cycle_on_the_wire() {
+    let mut h = start("pick");
+    h.rig.fr5.clear_record();
+    let r = h.pick(FRUIT_A);
+    assert_eq!(
+        PickOutcome::from_u32(r.outcome),
+        Some(PickOutcome::Success),
+        "{}",
+        r.reason_text()
+    );
+    // Every timed phase of a successful pick took robot time.
+    assert!(
+        r.phase_duration_ns.iter().all(|d| *d > 0),
+        "{:?}",
+        r.phase_duration_ns
+    );
+
+    // The controller saw approach (MoveJ to P), advance (MoveL to the junction), retreat
+    // (MoveL back to P), unload (MoveJ) and home (MoveJ), in that order.
+    let moves: Vec<(String, [f64; 6])> = h
+        .rig
+        .fr5
+        .motion_commands()
+        .into_iter()
+        .map(|c| (c.method.clone(), c.motion_target().expect("a decodable target")))
+        .collect();
+    let kinds: Vec<&str> = moves.iter().map(|(m, _)| m.as_str()).collect();
+    assert_eq!(kinds, ["MoveJ", "MoveL", "MoveL", "MoveJ", "MoveJ"], "{moves:?}");
+    let near = |p: &[f64; 6], q: [f64; 3]| (0..3).map(|i| (p[i] - q[i]).powi(2)).sum::<f64>().sqrt() < 1.0;
+    assert!(
+        near(&moves[1].1, FRUIT_A),
+        "advance ends at the junction: {moves:?}"
+    );
+    assert!(
+        near(&moves[0].1, [150.0, 500.0, 420.0]),
+        "P = target + offset: {moves:?}"
+    );
+    assert!(
+        near(&moves[2].1, [150.0, 500.0, 420.0]),
+        "retreat to P: {moves:?}"
+    );
+    assert!(
+        near(&moves[3].1, [-100.0, 280.0, 350.0]),
+        "150 mm above the basket: {moves:?}"
+    );
+    assert!(h.home_distance_mm() < 1.0, "the arm is home");
+    // The board saw the handshake: open at P, close at the junction, release at unload.
+    assert_eq!(
+        h.board_actuations(),
+        [
+            BoardCommand::Open { width_mm: 25.0 },
+            BoardCommand::Close,
+            BoardCommand::Release
+        ]
+    );
+    // Ground truth: the fruit is in the basket, its neighbour still on the plant.
+    {
+        let p = h.rig.physics.lock().expect("physics");
+        assert_eq!(p.counts().in_basket, 1, "{:?}", p.counts());
+        let j = p.field().junctions();
+        assert!(j.iter().any(|j| j.fruit_id == 11 && j.harvested));
+        assert!(j.iter().any(|j| j.fruit_id == 12 && !j.harvested));
+        assert_eq!(p.held(), None);
+    }
+    // Arm state followed the pick: every phase, the request id, moving while moving, and a
+    // base_T_tool that matches the controller's pose.
+    let phases: Vec<u32> = h
+        .states
+        .iter()
+        .filter(|s| s.pick_request_id == r.request_id)
+        .map(|s| s.phase)
+        .collect();
+    for p in [
+        PickPhase::MoveToApproach,
+        PickPhase::Advance,
+        PickPhase::CutAndGrip,
+        PickPhase::Retreat,
+        PickPhase::MoveToUnload,
+        PickPhase::ReturnHome,
+    ] {
+        assert!(
+            phases.contains(&(p as u32)),
+            "arm state never showed {p:?}: {phases:?}"
+        );
+    }
+    assert!(h.states.iter().any(|s| s.flags & ARM_FLAG_MOVING != 0));
+    let last = h.wait_state("idle after the pick", |s| {
+        s.phase == PickPhase::Idle as u32 && s.pick_request_id == 0
+    });
+    let t = last.base_T_tool;
+    assert!((t[3] - last.tcp_pose[0]).abs() < 1e-9 && (t[11] - last.tcp_pose[2]).abs() < 1e-9);
+    // One command connection throughout; no introspection.
+    assert_eq!(h.rig.fr5.max_concurrent_rpc_clients(), 1);
+    assert!(!h.rig.fr5.powered_off());
+
+    // SIGTERM: a clean exit.
+    h.hwio.signal(nix::sys::signal::Signal::SIGTERM);
+    assert!(h.hwio.wait_exit(GENEROUS).success());
+}
+
+#[test]
+fn targets_outside_the_workspace_are_refused_with_no_motion() {
+    let mut h = start("refuse");
+    h.rig.fr5.clear_record();
+    for (target, why) in [
+        ([5000.0, 600.0, 400.0], "outside the workspace"),
+        // Inside the box, but the approach point P is not.
+        ([0.0, -150.0, 400.0], "approach point P"),
+        ([f64::NAN, 600.0, 400.0], "invalid request"),
+    ] {
+        let r = h.pick(target);
+        assert_eq!(PickOutcome::from_u32(r.outcome), Some(PickOutcome::Refused));
+        assert!(r.reason_text().contains(why), "{target:?}: {}", r.reason_text());
+    }
+    assert!(
+        h.rig.fr5.motion_commands().is_empty(),
+        "no motion command for a refused pick: {:?}",
+        h.rig.fr5.motion_commands()
+    );
+    assert!(h.board_actuations().is_empty(), "{:?}", h.board_actuations());
+    // A good target still works afterwards.
+    let r = h.pick(FRUIT_B);
+    assert_eq!(
+        PickOutcome::from_u32(r.outcome),
+        Some(PickOutcome::Success),
+        "{}",
+        r.reason_text()
+    );
+}
+
+fn percentile(sorted: &[f64], q: f64) -> f64 {
+    let i = ((sorted.len() as f64 - 1.0) * q).round() as usize;
+    sorted[i.min(sorted.len() - 1)]
+}
+
+#[test]
+fn a_safety_stop_mid_pick_stops_the_arm_at_once_and_resume_goes_home() {
+    let mut h = start("stop");
+    let trials: usize = std::env::var("HWIO_STOP_TRIALS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(4)
+        .max(2);
+    let mut latencies_ms = Vec::new();
+    for k in 0..trials {
+        let (id, pending) = h.send_pick(FRUIT_A);
+        // Trial 0 stops during the close (the board must get STOP too); the others during an
+        // arm motion, at varying points of it.
+        let during_close = k == 0;
+        if during_close {
+            h.wait_state("cut and grip", |s| {
+                s.pick_request_id == id && s.phase == PickPhase::CutAndGrip as u32
+            });
+        } else {
+            h.wait_state("moving to P", |s| {
+                s.pick_request_id == id && s.phase == PickPhase::MoveToApproach as u32
+            });
+            let t = Instant::now();
+            while !h.rig.fr5.snapshot().moving {
+                assert!(t.elapsed() < GENEROUS, "the arm never moved");
+                std::thread::sleep(Duration::from_millis(2));
+            }
+            std::thread::sleep(Duration::from_millis(25 * k as u64));
+        }
+        let stops_before = h
+            .rig
+            .fr5
+            .commands()
+            .iter()
+            .filter(|c| c.method == "StopMotion")
+            .count();
+        let issued = h.safety(SafetyCommandKind::SafeStop);
+        let r = h.wait_result(id, &pending);
+        assert_eq!(
+            PickOutcome::from_u32(r.outcome),
+            Some(PickOutcome::Aborted),
+            "{}",
+            r.reason_text()
+        );
+        assert!(r.reason_text().contains("safety stop"), "{}", r.reason_text());
+        // The controller recorded StopMotion; time it from the command.
+        let started = h.rig.fr5.started_at();
+        let stop = h
+            .rig
+            .fr5
+            .commands()
+            .into_iter()
+            .filter(|c| c.method == "StopMotion")
+            .nth(stops_before)
+            .expect("the controller received StopMotion");
+        let at = started + stop.at;
+        latencies_ms.push(at.saturating_duration_since(issued).as_secs_f64() * 1e3);
+        // The arm comes to rest within its deceleration and stays there.
+        let t = Instant::now();
+        while h.rig.fr5.snapshot().moving {
+            assert!(t.elapsed() < GENEROUS, "the arm did not stop");
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        let motions = h.rig.fr5.motion_commands().len();
+        if during_close {
+            assert!(
+                h.board_actuations().contains(&BoardCommand::Stop),
+                "the board got STOP: {:?}",
+                h.board_actuations()
+            );
+            assert!(
+                !h.board_actuations().contains(&BoardCommand::Release),
+                "the grip is kept"
+            );
+        }
+        h.wait_state("safe stop", |s| s.phase == PickPhase::SafeStop as u32);
+        // While stopped, picks are refused and nothing moves.
+        let r = h.pick(FRUIT_B);
+        assert_eq!(PickOutcome::from_u32(r.outcome), Some(PickOutcome::Refused));
+        assert!(r.reason_text().contains("safe stop"), "{}", r.reason_text());
+        assert_eq!(h.rig.fr5.motion_commands().len(), motions);
+
+        // Resume: home at the recovery speed, then idle.
+        let before = h.rig.fr5.commands().len();
+        h.safety(SafetyCommandKind::Resume);
+        h.wait_state("idle after resume", |s| s.phase == PickPhase::Idle as u32);
+        assert!(h.home_distance_mm() < 1.0, "resume goes home");
+        let after: Vec<_> = h.rig.fr5.commands().into_iter().skip(before).collect();
+        let speeds: Vec<i64> = after
+            .iter()
+            .filter(|c| c.method == "SetSpeed")
+            .filter_map(|c| c.params.first().and_then(|v| v.as_i32()).map(i64::from))
+            .collect();
+        assert_eq!(speeds, [15], "home at arm.recovery_speed_percent");
+        assert!(after.iter().any(|c| c.method == "MoveJ"));
+    }
+    let mut sorted = latencies_ms.clone();
+    sorted.sort_by(f64::total_cmp);
+    let (p50, max) = (percentile(&sorted, 0.5), sorted[sorted.len() - 1]);
+    eprintln!(
+        "safety stop -> StopMotion at the controller over {} stops: p50 {p50:.1} ms, max {max:.1} ms ({latencies_ms:.1?})",
+        sorted.len()
+    );
+    // A generous bound that still fails if the stop waited for a motion to finish.
+    assert!(max < 2000.0, "{latencies_ms:?}");
+}
+
+#[test]
+fn a_lost_controller_ends_hwio_with_a_clear_error() {
+    let mut h = start("lostarm");
+    h.rig.fr5.power_off();
+    let status = h.hwio.wait_exit(GENEROUS);
+    assert!(!status.success(), "{status:?}");
+    h.hwio.drain(Duration::from_secs(5));
+    assert!(
+        h.hwio.seen.iter().any(|l| l.contains("lost the FR5 controller")),
+        "{:?}",
+        h.hwio.seen
+    );
+}
+
+#[test]
+fn a_silent_board_ends_hwio_with_a_clear_error() {
+    let mut h = start("lostboard");
+    h.rig.board.set_faults(pepper_sim::emulators::Stm32Faults {
+        silent: true,
+        ..Default::default()
+    });
+    let status = h.hwio.wait_exit(GENEROUS);
+    assert!(!status.success(), "{status:?}");
+    h.hwio.drain(Duration::from_secs(5));
+    assert!(
+        h.hwio
+            .seen
+            .iter()
+            .any(|l| l.contains("lost the end-effector board")),
+        "{:?}",
+        h.hwio.seen
+    );
+    // The arm was never moved.
+    assert!(h.rig.fr5.motion_commands().is_empty());
+}
