@@ -1,5 +1,5 @@
 //! Bring-up commands: `pepper effector ...` and `pepper arm ...`, on the same libraries the
-//! pick cycle uses (the lead wires [`EffectorArgs`]/[`ArmArgs`] into `pepper`).
+//! pick cycle uses (`pepper` parses [`EffectorArgs`]/[`ArmArgs`] and calls [`run`]).
 
 use crate::effector::EffectorLink;
 use crate::fr5::{Fr5, Fr5Settings, IkKind, MotionEnd, MoveJ, MoveL, RobotMode};
@@ -10,6 +10,9 @@ use std::time::Duration;
 
 #[derive(Debug, Clone, clap::Args)]
 pub struct EffectorArgs {
+    /// Configuration file (effector.*).
+    #[arg(long, default_value = pepper_config::DEFAULT_CONFIG_PATH)]
+    pub config: std::path::PathBuf,
     /// Serial device of the board (default: effector.device).
     #[arg(long)]
     pub device: Option<String>,
@@ -40,6 +43,9 @@ pub enum EffectorCommand {
 
 #[derive(Debug, Clone, clap::Args)]
 pub struct ArmArgs {
+    /// Configuration file (arm.*).
+    #[arg(long, default_value = pepper_config::DEFAULT_CONFIG_PATH)]
+    pub config: std::path::PathBuf,
     /// Controller address (default: arm.controller_host).
     #[arg(long)]
     pub host: Option<String>,
@@ -78,6 +84,33 @@ pub enum ArmCommand {
         #[arg(long, default_value_t = 10.0)]
         speed: f64,
     },
+}
+
+/// Either bring-up command: loads the config (exit status 2 on a bad one, before touching a
+/// device) and runs it; errors print and exit 1.
+pub fn run(command: Result<&EffectorArgs, &ArmArgs>) -> std::process::ExitCode {
+    let path = match command {
+        Ok(e) => &e.config,
+        Err(a) => &a.config,
+    };
+    let cfg = match pepper_config::load(path) {
+        Ok(c) => c,
+        Err(e) => {
+            eprintln!("{e}");
+            return std::process::ExitCode::from(2);
+        }
+    };
+    let r = match command {
+        Ok(e) => run_effector(e, &cfg),
+        Err(a) => run_arm(a, &cfg),
+    };
+    match r {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("{e:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
 }
 
 pub fn run_effector(args: &EffectorArgs, cfg: &pepper_config::Config) -> anyhow::Result<()> {

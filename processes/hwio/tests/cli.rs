@@ -5,6 +5,7 @@ use pepper_sim::emulators::{Fr5Emulator, Fr5EmulatorConfig, Stm32Emulator, Stm32
 
 fn arm_args(emu: &Fr5Emulator, command: ArmCommand) -> ArmArgs {
     ArmArgs {
+        config: pepper_config::DEFAULT_CONFIG_PATH.into(),
         host: Some("127.0.0.1".into()),
         rpc_port: Some(emu.rpc_addr().port()),
         state_port: Some(emu.state_addr().port()),
@@ -80,6 +81,7 @@ fn effector_commands_over_the_pty() {
         EffectorCommand::Reset,
     ] {
         let args = EffectorArgs {
+            config: pepper_config::DEFAULT_CONFIG_PATH.into(),
             device: Some(dev.clone()),
             baud: None,
             command: command.clone(),
@@ -92,12 +94,14 @@ fn effector_commands_over_the_pty() {
         board.snapshot()
     );
     let bad = EffectorArgs {
+        config: pepper_config::DEFAULT_CONFIG_PATH.into(),
         device: Some(dev),
         baud: None,
         command: EffectorCommand::Open { width_mm: 80.0 },
     };
     assert!(run_effector(&bad, &cfg).is_err());
     let missing = EffectorArgs {
+        config: pepper_config::DEFAULT_CONFIG_PATH.into(),
         device: Some("/dev/pepper-no-such-tty".into()),
         baud: None,
         command: EffectorCommand::Status,
