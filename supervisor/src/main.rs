@@ -42,6 +42,10 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// End-effector bring-up: status, open MM, close, release, stop, ping, reset.
+    Effector(pepper_hwio::cli::EffectorArgs),
+    /// Arm bring-up: status, home, stop, reset, move X Y Z [RX RY RZ].
+    Arm(pepper_hwio::cli::ArmArgs),
     /// Configuration tools.
     Config {
         #[command(subcommand)]
@@ -69,6 +73,8 @@ fn main() -> ExitCode {
     pepper_shared_types::stage::init_stage_logging();
     let cli = Cli::parse();
     match cli.command {
+        Command::Effector(args) => pepper_hwio::cli::run(Ok(&args)),
+        Command::Arm(args) => pepper_hwio::cli::run(Err(&args)),
         Command::Config {
             command: ConfigCommand::Check { file },
         } => match pepper_config::load(&file) {
