@@ -46,6 +46,15 @@ enum Command {
     Effector(pepper_hwio::cli::EffectorArgs),
     /// Arm bring-up: status, home, stop, reset, move X Y Z [RX RY RZ].
     Arm(pepper_hwio::cli::ArmArgs),
+    /// Record the live RealSense camera into a .bag (runs `pepper-capture record`).
+    Record {
+        #[arg(long, default_value = DEFAULT_CONFIG_PATH)]
+        config: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long, default_value_t = 10.0)]
+        seconds: f64,
+    },
     /// Configuration tools.
     Config {
         #[command(subcommand)]
@@ -75,6 +84,32 @@ fn main() -> ExitCode {
     match cli.command {
         Command::Effector(args) => pepper_hwio::cli::run(Ok(&args)),
         Command::Arm(args) => pepper_hwio::cli::run(Err(&args)),
+        Command::Record { config, out, seconds } => {
+            let capture = match pepper_supervisor::child::stage_binary("capture") {
+                Ok(p) => p,
+                Err(e) => {
+                    eprintln!("{e}");
+                    return ExitCode::FAILURE;
+                }
+            };
+            let status = std::process::Command::new(capture)
+                .arg("--config")
+                .arg(&config)
+                .arg("record")
+                .arg("--out")
+                .arg(&out)
+                .arg("--seconds")
+                .arg(seconds.to_string())
+                .status();
+            match status {
+                Ok(s) if s.success() => ExitCode::SUCCESS,
+                Ok(_) => ExitCode::FAILURE,
+                Err(e) => {
+                    eprintln!("cannot run pepper-capture: {e}");
+                    ExitCode::FAILURE
+                }
+            }
+        }
         Command::Config {
             command: ConfigCommand::Check { file },
         } => match pepper_config::load(&file) {
@@ -139,6 +174,7 @@ fn main() -> ExitCode {
                 &RunOptions {
                     config_path: config,
                     duration,
+                    ..Default::default()
                 },
             ) {
                 Ok(summary) => {
