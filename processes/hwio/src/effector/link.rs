@@ -112,7 +112,8 @@ impl EffectorLink<Box<dyn serialport::SerialPort>> {
             .parity(serialport::Parity::None)
             .stop_bits(serialport::StopBits::One)
             .flow_control(serialport::FlowControl::None)
-            .timeout(Duration::from_millis(10))
+            // Short reads: a wait checks its abort flag between them.
+            .timeout(Duration::from_millis(3))
             .open()
             .map_err(|source| EffectorError::Open {
                 device: device.into(),
@@ -239,7 +240,8 @@ impl<T: Read + Write> EffectorLink<T> {
             if abort.is_some_and(|a| a.load(Ordering::SeqCst)) {
                 return Err(EffectorError::Aborted { verb });
             }
-            let slice = (Instant::now() + Duration::from_millis(20)).min(deadline);
+            // A safety stop is seen within about 5 ms of being raised.
+            let slice = (Instant::now() + Duration::from_millis(5)).min(deadline);
             let Some(line) = self.read_line(slice)? else {
                 if Instant::now() >= deadline {
                     self.stats.timeouts += 1;
