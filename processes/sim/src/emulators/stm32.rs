@@ -223,6 +223,11 @@ impl Stm32Emulator {
             .collect()
     }
 
+    /// The instant `ReceivedLine::at` counts from.
+    pub fn started_at(&self) -> Instant {
+        self.shared.started
+    }
+
     pub fn set_faults(&self, f: Stm32Faults) {
         self.shared.lock().faults = f;
     }
