@@ -421,10 +421,17 @@ fn a_safety_stop_mid_pick_stops_the_arm_at_once_and_resume_goes_home() {
         }
         let motions = h.rig.fr5.motion_commands().len();
         if during_close {
-            assert!(
-                h.board_actuations().contains(&BoardCommand::Stop),
-                "the board got STOP: {:?}",
-                h.board_actuations()
+            let board_stop = h
+                .rig
+                .board
+                .commands()
+                .into_iter()
+                .find(|(_, c)| *c == BoardCommand::Stop)
+                .map(|(at, _)| h.rig.board.started_at() + at)
+                .expect("the board got STOP");
+            eprintln!(
+                "safety stop during the close -> STOP at the board: {:.1} ms",
+                board_stop.saturating_duration_since(issued).as_secs_f64() * 1e3
             );
             assert!(
                 !h.board_actuations().contains(&BoardCommand::Release),
