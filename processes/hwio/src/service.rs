@@ -152,41 +152,49 @@ pub enum NotAccepted {
 }
 
 impl Hwio {
-    /// Opens the board's serial device and starts the worker, which connects to the
-    /// controller and reports [`Event::Ready`] or [`Event::Fatal`].
-    pub fn start(s: HwioSettings) -> Result<Self, EffectorError> {
-        let link = EffectorLink::open_serial(
-            &s.effector.device,
-            s.effector.baud,
-            LinkTimeouts::from_config(&s.effector),
-            s.effector.max_width_mm,
-        )?;
+    /// Starts the worker, which opens the board's serial device, connects to the controller
+    /// and reports [`Event::Ready`] or [`Event::Fatal`].
+    pub fn start(s: HwioSettings) -> Result<Self, std::io::Error> {
         let arm = Fr5::new(&s.fr5);
         let stream = arm.stream().view();
         let (jobs_tx, jobs_rx) = channel();
-        let (events_tx, events_rx) = channel();
+        let (events_tx, events_rx) = channel::<Event>();
         let abort = Arc::new(AtomicBool::new(false));
         let stop_generation = Arc::new(AtomicU64::new(0));
         let status = Arc::new(Status::default());
-        let mut worker = Worker {
-            cycle: PickCycle::new(s.geometry.clone(), s.pick.clone()),
-            settings: s,
-            arm,
-            link,
-            jobs: jobs_rx,
-            events: events_tx,
-            abort: abort.clone(),
-            stop_generation: stop_generation.clone(),
-            status: status.clone(),
-            safe_stopped: false,
-            controller_bad_since: None,
-            board_bad_since: None,
-            last_poll: Instant::now(),
+        let (abort2, generation2, status2) = (abort.clone(), stop_generation.clone(), status.clone());
+        let body = move || {
+            // The device may appear a little after us (the simulator links its pty at start).
+            let link = match open_board(&s.effector, s.link_loss.max(Duration::from_secs(5))) {
+                Ok(l) => l,
+                Err(e) => {
+                    let _ = events_tx.send(Event::Fatal(format!(
+                        "end-effector board {}: {e}",
+                        s.effector.device
+                    )));
+                    return;
+                }
+            };
+            Worker {
+                cycle: PickCycle::new(s.geometry.clone(), s.pick.clone()),
+                settings: s,
+                arm,
+                link,
+                jobs: jobs_rx,
+                events: events_tx,
+                abort: abort2,
+                stop_generation: generation2,
+                status: status2,
+                safe_stopped: false,
+                controller_bad_since: None,
+                board_bad_since: None,
+                last_poll: Instant::now(),
+            }
+            .run()
         };
         let thread = std::thread::Builder::new()
             .name("hwio-worker".into())
-            .spawn(move || worker.run())
-            .map_err(EffectorError::Io)?;
+            .spawn(body)?;
         Ok(Self {
             jobs: Some(jobs_tx),
             events: events_rx,
@@ -323,6 +331,18 @@ impl Hwio {
             } else {
                 log::warn!("the hardware worker did not stop within {grace:?}");
             }
+        }
+    }
+}
+
+/// Opens the board's serial device, retrying while it does not exist yet.
+fn open_board(c: &pepper_config::EffectorConfig, wait: Duration) -> Result<Serial, EffectorError> {
+    let end = Instant::now() + wait;
+    loop {
+        match EffectorLink::open_serial(&c.device, c.baud, LinkTimeouts::from_config(c), c.max_width_mm) {
+            Ok(l) => return Ok(l),
+            Err(e) if Instant::now() >= end => return Err(e),
+            Err(_) => std::thread::sleep(Duration::from_millis(100)),
         }
     }
 }
