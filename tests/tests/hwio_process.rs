@@ -341,6 +341,38 @@ fn targets_outside_the_workspace_are_refused_with_no_motion() {
         h.rig.fr5.motion_commands()
     );
     assert!(h.board_actuations().is_empty(), "{:?}", h.board_actuations());
+    // Hostile messages are rejected, not acted on: a request from another format version, a
+    // safety command of an unknown kind or version.
+    let (id, pending) = {
+        let id = h.next_id;
+        h.next_id += 1;
+        let req = PickRequest {
+            format_version: FORMAT_VERSION + 1,
+            _pad: 0,
+            request_id: id,
+            track_id: 100 + id,
+            target_base_mm: FRUIT_A,
+            requested_time_ns: 0,
+        };
+        (id, h.client.send(&req).expect("send"))
+    };
+    let r = h.wait_result(id, &pending);
+    assert_eq!(PickOutcome::from_u32(r.outcome), Some(PickOutcome::Refused));
+    assert!(r.reason_text().contains("invalid request"), "{}", r.reason_text());
+    for (version, kind) in [
+        (FORMAT_VERSION, 7),
+        (FORMAT_VERSION + 1, SafetyCommandKind::SafeStop as u32),
+    ] {
+        h.safety
+            .publish(&SafetyCommand {
+                format_version: version,
+                kind,
+                sequence: 99,
+                issued_time_ns: 0,
+            })
+            .expect("publish");
+    }
+    assert!(h.rig.fr5.commands().iter().all(|c| c.method != "StopMotion"));
     // A good target still works afterwards.
     let r = h.pick(FRUIT_B);
     assert_eq!(
