@@ -49,8 +49,10 @@ fn emulator_config(test: &str) -> (pepper_config::Config, PathBuf) {
 }
 
 fn start(test: &str) -> Harness {
-    init_logging();
-    let (emu_cfg, dir) = emulator_config(test);
+    start_with(test, false)
+}
+
+fn make_rig(emu_cfg: &pepper_config::Config) -> EmulatorRig {
     let field = InMemoryField::new(vec![
         Junction {
             fruit_id: 11,
@@ -72,7 +74,30 @@ fn start(test: &str) -> Harness {
         basket_center_mm: emu_cfg.arm.basket_center_mm,
         ..Default::default()
     };
-    let rig = EmulatorRig::start_with(&emu_cfg, Box::new(field), physics).expect("start the emulators");
+    EmulatorRig::start_with(emu_cfg, Box::new(field), physics).expect("start the emulators")
+}
+
+/// A free loopback port (released for the emulator to bind a moment later).
+fn free_port() -> u16 {
+    let l = std::net::TcpListener::bind("127.0.0.1:0").expect("bind");
+    l.local_addr().expect("addr").port()
+}
+
+/// `late`: hwio starts first and the emulators a second later (as when pepper-sim and
+/// pepper-hwio start together).
+fn start_with(test: &str, late: bool) -> Harness {
+    init_logging();
+    let (mut emu_cfg, dir) = emulator_config(test);
+    let early = if late {
+        emu_cfg.arm.rpc_port = free_port();
+        emu_cfg.arm.state_port = free_port();
+        None
+    } else {
+        let rig = make_rig(&emu_cfg);
+        emu_cfg.arm.rpc_port = rig.fr5.rpc_addr().port();
+        emu_cfg.arm.state_port = rig.fr5.state_addr().port();
+        Some(rig)
+    };
     let ns = unique_namespace(&format!("hw{test}"));
     let toml = format!(
         r#"
@@ -94,8 +119,8 @@ time_scale = {TIME_SCALE}
 [supervisor]
 stages = ["sim", "hwio"]
 "#,
-        rpc = rig.fr5.rpc_addr().port(),
-        state = rig.fr5.state_addr().port(),
+        rpc = emu_cfg.arm.rpc_port,
+        state = emu_cfg.arm.state_port,
         device = emu_cfg.effector.device,
     );
     let cfg = write_config(&format!("hwio-{test}"), &toml);
@@ -108,6 +133,13 @@ stages = ["sim", "hwio"]
         &["--config", &cfg.display().to_string()],
         &repo_root(),
     );
+    let rig = match early {
+        Some(rig) => rig,
+        None => {
+            std::thread::sleep(Duration::from_secs(1));
+            make_rig(&emu_cfg)
+        }
+    };
     hwio.wait_for("hwio ready", GENEROUS, |l| l.contains("ready for picks"));
     let mut h = Harness {
         rig,
@@ -500,6 +532,18 @@ fn a_safety_stop_mid_pick_stops_the_arm_at_once_and_resume_goes_home() {
     );
     // A generous bound that still fails if the stop waited for a motion to finish.
     assert!(max < 2000.0, "{latencies_ms:?}");
+}
+
+#[test]
+fn hwio_started_before_the_emulators_connects_when_they_appear() {
+    let mut h = start_with("late", true);
+    let r = h.pick(FRUIT_B);
+    assert_eq!(
+        PickOutcome::from_u32(r.outcome),
+        Some(PickOutcome::Success),
+        "{}",
+        r.reason_text()
+    );
 }
 
 #[test]
