@@ -12,7 +12,8 @@ use pepper_shared_types::ipc::{
 };
 use pepper_shared_types::{
     ArmState, PickOutcome, PickPhase, PickRequest, PickResult, SafetyCommand, SafetyCommandKind,
-    ARM_FLAG_CONNECTED, ARM_FLAG_EFFECTOR_OK, ARM_FLAG_MOVING, ARM_FLAG_STREAM_FRESH, FORMAT_VERSION,
+    ARM_FLAG_CONNECTED, ARM_FLAG_EFFECTOR_OK, ARM_FLAG_FAULTED, ARM_FLAG_MOVING, ARM_FLAG_STREAM_FRESH,
+    FORMAT_VERSION,
 };
 use pepper_sim::emulators::{EmulatorRig, HarvestPhysicsConfig, InMemoryField, Junction};
 use std::path::PathBuf;
@@ -407,6 +408,31 @@ fn targets_outside_the_workspace_are_refused_with_no_motion() {
     assert!(h.rig.fr5.commands().iter().all(|c| c.method != "StopMotion"));
     // A good target still works afterwards.
     let r = h.pick(FRUIT_B);
+    assert_eq!(
+        PickOutcome::from_u32(r.outcome),
+        Some(PickOutcome::Success),
+        "{}",
+        r.reason_text()
+    );
+}
+
+#[test]
+fn a_controller_fault_shows_in_arm_state_and_refuses_picks() {
+    let mut h = start("fault");
+    h.rig.fr5.inject_fault(1, 22);
+    let s = h.wait_state("the fault in arm state", |s| {
+        s.flags & ARM_FLAG_FAULTED != 0 && (s.error_main, s.error_sub) == (1, 22)
+    });
+    assert_eq!(s.phase, PickPhase::Idle as u32);
+    h.rig.fr5.clear_record();
+    let r = h.pick(FRUIT_A);
+    assert_eq!(PickOutcome::from_u32(r.outcome), Some(PickOutcome::Refused));
+    assert!(r.reason_text().contains("main=1 sub=22"), "{}", r.reason_text());
+    assert!(h.rig.fr5.motion_commands().is_empty());
+    // Cleared at the controller: the flag drops and picks run again.
+    h.rig.fr5.inject_fault(0, 0);
+    h.wait_state("fault cleared", |s| s.flags & ARM_FLAG_FAULTED == 0);
+    let r = h.pick(FRUIT_A);
     assert_eq!(
         PickOutcome::from_u32(r.outcome),
         Some(PickOutcome::Success),
