@@ -1,0 +1,471 @@
+//! The real `pepper-planning` binary against a scripted world: this test publishes track lists
+//! and arm states over iceoryx2 (a publisher thread) and plays hwio's pick server itself.
+//!
+//! Needs `cargo build -p pepper-planning -p pepper-supervisor --bins` first.
+
+use nix::sys::signal::Signal;
+use pepper_integration_tests::{bin_dir, unique_namespace, write_config, Spawned, GENEROUS};
+use pepper_planning::harvest_log::{HarvestLog, INTERRUPTED_BY_RESTART};
+use pepper_planning::pose;
+use pepper_shared_types::ipc::{create_named_node, MessagePublisher, RequestServer};
+use pepper_shared_types::time::monotonic_ns;
+use pepper_shared_types::*;
+use std::os::unix::fs::PermissionsExt;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+const READY: u32 = ARM_FLAG_CONNECTED | ARM_FLAG_STREAM_FRESH | ARM_FLAG_EFFECTOR_OK;
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Fate {
+    Success,
+    Failed,
+    /// planning is SIGKILLed while this pick is in flight; the fruit stays on the plant.
+    KillPlanning,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Fruit {
+    name: char,
+    camera_mm: [f64; 3],
+    fate: Fate,
+}
+
+/// What the publisher thread shows planning.
+#[derive(Debug, Default)]
+struct World {
+    /// (fruit index, camera point) of the fruits still on the plant.
+    on_plant: Vec<(usize, [f64; 3])>,
+    /// The arm is away on a pick.
+    in_motion: bool,
+    /// Tracking epoch: the high bits of every track id (a tracking restart renumbers tracks).
+    epoch: u64,
+    /// Publish one malformed track list next.
+    send_garbage: bool,
+}
+
+fn config(test: &str, ns: &str) -> (PathBuf, PathBuf) {
+    let dir = std::env::temp_dir().join(format!("pepper-test-{}-{test}-db", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let db = dir.join("harvest.sqlite");
+    let toml = format!(
+        "[ipc]\nnamespace = \"{ns}\"\n\n[planning]\nharvest_log_path = \"{}\"\naborted_retries = 0\n\
+         pick_server_retry_ms = 100\nframes_without_targets_to_finish = 20\n",
+        db.display()
+    );
+    (write_config(test, &toml), db)
+}
+
+fn home() -> [f64; 6] {
+    pepper_config::Config::default().arm.initial_pose
+}
+
+/// Where a camera-frame point is in the base frame with the arm at home (the test's truth).
+fn base_of(camera_mm: &[f64; 3]) -> [f64; 3] {
+    let cfg = pepper_config::Config::default();
+    let base_T_tool = pose::fr5_pose_to_isometry(&cfg.arm.initial_pose).unwrap();
+    let tool_T_camera = pose::isometry_from_row_major(&cfg.planning.tool_T_camera).unwrap();
+    pose::transform_point(&pose::base_T_camera(&base_T_tool, &tool_T_camera), camera_mm)
+}
+
+fn arm_state(in_motion: bool) -> ArmState {
+    let mut p = home();
+    let (flags, phase) = if in_motion {
+        p[2] += 80.0;
+        (
+            READY | ARM_FLAG_MOVING | ARM_FLAG_PICK_IN_PROGRESS,
+            PickPhase::MoveToApproach,
+        )
+    } else {
+        (READY, PickPhase::Idle)
+    };
+    let t = pose::fr5_pose_to_isometry(&p).unwrap();
+    ArmState {
+        format_version: FORMAT_VERSION,
+        flags,
+        time_ns: monotonic_ns(),
+        base_T_tool: pose::isometry_to_row_major(&t),
+        tcp_pose: p,
+        joints_deg: [0.0; 6],
+        pick_request_id: 0,
+        phase: phase as u32,
+        error_main: 0,
+        error_sub: 0,
+        _pad: 0,
+    }
+}
+
+fn track_list(world: &World, sequence: u64) -> TrackList {
+    let mut l = TrackList {
+        frame_sequence: sequence,
+        frame_capture_time_ns: monotonic_ns(),
+        published_time_ns: monotonic_ns(),
+        // No pose in the frame: planning must place it with the arm state x tool_T_camera.
+        frame_flags: FRAME_FLAG_DEPTH_ALIGNED
+            | if world.in_motion {
+                FRAME_FLAG_ARM_IN_MOTION
+            } else {
+                0
+            },
+        ..Default::default()
+    };
+    for (i, p) in &world.on_plant {
+        let pf = p.map(|v| v as f32);
+        l.push(Track {
+            track_id: (world.epoch << 32) | (*i as u64 + 1),
+            bbox: PixelBox {
+                x_min_px: 100.0,
+                y_min_px: 100.0,
+                x_max_px: 140.0,
+                y_max_px: 140.0,
+            },
+            center_filtered_px: [120.0, 120.0],
+            point_raw_camera_mm: pf,
+            point_smoothed_camera_mm: pf,
+            confidence: 0.9,
+            state: TrackState::Tracked as u32,
+            flags: TRACK_FLAG_STABLE | TRACK_FLAG_HAS_SMOOTHED_POINT | TRACK_FLAG_HAS_RAW_POINT,
+            age_frames: 30,
+            frames_missing: 0,
+            _pad: 0,
+        });
+    }
+    l
+}
+
+/// Publishes the world at 30 Hz (and arm states at about 100 Hz) until `stop`.
+fn spawn_publisher(
+    ns: String,
+    world: Arc<Mutex<World>>,
+    stop: Arc<AtomicBool>,
+) -> std::thread::JoinHandle<()> {
+    std::thread::spawn(move || {
+        ipc::init_logging();
+        let node = create_named_node("planningtestworld").expect("node");
+        let tracks = MessagePublisher::<TrackList>::new(&node, &tracks(&ns)).expect("tracks");
+        let arm = MessagePublisher::<ArmState>::new(&node, &arm_state_service(&ns)).expect("arm");
+        let mut sequence = 0u64;
+        let mut tick = 0u64;
+        while !stop.load(Ordering::Relaxed) {
+            tick += 1;
+            let (state, list) = {
+                let mut w = world.lock().expect("world");
+                let list = tick.is_multiple_of(3).then(|| {
+                    sequence += 1;
+                    let mut list = track_list(&w, sequence);
+                    if std::mem::take(&mut w.send_garbage) {
+                        list.format_version = 0;
+                    }
+                    list
+                });
+                (arm_state(w.in_motion), list)
+            };
+            arm.publish(&state).expect("arm state");
+            if let Some(list) = list {
+                tracks.publish(&list).expect("track list");
+            }
+            std::thread::sleep(Duration::from_millis(11));
+        }
+    })
+}
+
+fn arm_state_service(ns: &str) -> String {
+    pepper_shared_types::arm_state(ns)
+}
+
+/// Starts planning; returns it with its harvest-log line (new or resumed run).
+fn spawn_planning(config: &Path) -> (Spawned, String) {
+    let mut p = Spawned::new(
+        &bin_dir().join("pepper-planning"),
+        &["--config", config.to_str().expect("utf-8 path")],
+        &pepper_integration_tests::repo_root(),
+    );
+    let line = p.wait_for("the harvest log opened", GENEROUS, |l| l.contains("harvest log"));
+    (p, line)
+}
+
+fn result(req: &PickRequest, outcome: PickOutcome, reason: &str) -> PickResult {
+    let mut r: PickResult = bytemuck_zeroed();
+    r.format_version = FORMAT_VERSION;
+    r.outcome = outcome as u32;
+    r.request_id = req.request_id;
+    r.track_id = req.track_id;
+    r.phase_duration_ns = [100_000_000; PICK_PHASES_TIMED];
+    r.set_reason(reason);
+    r
+}
+
+/// The fruit a request aims at: the base-frame target must be that fruit's true position.
+fn fruit_of(fruits: &[Fruit], req: &PickRequest) -> usize {
+    let (d, i) = fruits
+        .iter()
+        .enumerate()
+        .map(|(i, f)| {
+            let b = base_of(&f.camera_mm);
+            let d = (0..3)
+                .map(|k| (b[k] - req.target_base_mm[k]).powi(2))
+                .sum::<f64>()
+                .sqrt();
+            (d, i)
+        })
+        .min_by(|a, b| a.0.total_cmp(&b.0))
+        .expect("fruits");
+    assert!(d < 1.0, "request {req:?} is {d:.2} mm from the nearest fruit");
+    i
+}
+
+/// (request id, outcome, reason) of every attempt of the latest run, read-only.
+fn attempts(db: &Path) -> Vec<(u64, Option<String>, Option<String>)> {
+    let log = HarvestLog::open_read_only(db).expect("harvest log");
+    let run = log.latest_run().expect("a run");
+    log.attempts(run.run_id)
+        .expect("attempts")
+        .into_iter()
+        .map(|a| (a.request_id, a.outcome, a.reason))
+        .collect()
+}
+
+#[test]
+fn picks_depth_first_one_at_a_time_and_survives_sigkill() {
+    let ns = unique_namespace("planproc");
+    let (config, db) = config("planproc", &ns);
+    let fruits = [
+        Fruit {
+            name: 'A',
+            camera_mm: [30.0, -20.0, 480.0],
+            fate: Fate::Success,
+        },
+        Fruit {
+            name: 'B',
+            camera_mm: [-40.0, 10.0, 400.0],
+            fate: Fate::Failed,
+        },
+        Fruit {
+            name: 'C',
+            camera_mm: [0.0, 0.0, 520.0],
+            fate: Fate::Success,
+        },
+        Fruit {
+            name: 'D',
+            camera_mm: [60.0, 30.0, 350.0],
+            fate: Fate::Success,
+        },
+        Fruit {
+            name: 'E',
+            camera_mm: [-70.0, -30.0, 440.0],
+            fate: Fate::KillPlanning,
+        },
+    ];
+    let world = Arc::new(Mutex::new(World {
+        on_plant: fruits.iter().enumerate().map(|(i, f)| (i, f.camera_mm)).collect(),
+        epoch: 1,
+        ..Default::default()
+    }));
+    ipc::init_logging();
+    let node = create_named_node("planningtesthwio").expect("node");
+    let server = RequestServer::<PickRequest, PickResult>::new(&node, &pick(&ns)).expect("server");
+    let stop = Arc::new(AtomicBool::new(false));
+    let publisher = spawn_publisher(ns.clone(), world.clone(), stop.clone());
+
+    let (mut planning, line) = spawn_planning(&config);
+    assert!(line.contains("new run 1"), "{line}");
+    // Planning is subscribed now (it opened its ports before the log).
+    world.lock().expect("world").send_garbage = true;
+    planning.wait_for("the malformed track list rejected", GENEROUS, |l| {
+        l.contains("rejected track list: wrong_format_version")
+    });
+
+    let mut requested: Vec<char> = Vec::new();
+    let mut sent: Vec<PickRequest> = Vec::new();
+    let mut killed_request = None;
+    let deadline = Instant::now() + GENEROUS * 2;
+    let mut completed = false;
+    while Instant::now() < deadline && !completed {
+        std::thread::sleep(Duration::from_millis(20));
+        let Some(active) = server.receive().expect("receive") else {
+            completed = HarvestLog::open_read_only(&db)
+                .and_then(|l| l.latest_run())
+                .is_ok_and(|r| r.end_reason.as_deref() == Some("complete"));
+            continue;
+        };
+        let req = *active.payload();
+        req.validate().expect("a valid request");
+        // Each earlier outcome is committed before this request was chosen; this one is logged.
+        let log = attempts(&db);
+        for earlier in &sent {
+            let row = log
+                .iter()
+                .find(|a| a.0 == earlier.request_id)
+                .expect("earlier attempt logged");
+            assert!(
+                row.1.is_some(),
+                "request {:#x} sent before {:#x} was committed",
+                req.request_id,
+                earlier.request_id
+            );
+        }
+        let row = log
+            .iter()
+            .find(|a| a.0 == req.request_id)
+            .expect("request logged before it is sent");
+        assert_eq!(row.1, None, "in flight");
+        sent.push(req);
+        let i = fruit_of(&fruits, &req);
+        requested.push(fruits[i].name);
+        world.lock().expect("world").in_motion = true;
+        // Hold the pick a while: no second request may arrive meanwhile.
+        let held = Instant::now();
+        while held.elapsed() < Duration::from_millis(600) {
+            assert!(
+                server.receive().expect("receive").is_none(),
+                "a second request while one is in flight"
+            );
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        match fruits[i].fate {
+            Fate::Success | Fate::Failed => {
+                let (outcome, why) = if fruits[i].fate == Fate::Success {
+                    (PickOutcome::Success, "in the basket")
+                } else {
+                    (PickOutcome::Failed, "missed the peduncle")
+                };
+                {
+                    let mut w = world.lock().expect("world");
+                    if outcome == PickOutcome::Success {
+                        w.on_plant.retain(|(j, _)| *j != i);
+                    }
+                    w.in_motion = false;
+                }
+                server
+                    .respond(&active, &result(&req, outcome, why))
+                    .expect("respond");
+                drop(active);
+            }
+            Fate::KillPlanning => {
+                planning.signal(Signal::SIGKILL);
+                planning.wait_exit(GENEROUS);
+                drop(active);
+                killed_request = Some(req);
+                {
+                    // The arm comes home with the fruit still on the plant, and tracking
+                    // restarts too: every track id changes.
+                    let mut w = world.lock().expect("world");
+                    w.in_motion = false;
+                    w.epoch += 1;
+                }
+                let line;
+                (planning, line) = spawn_planning(&config);
+                assert!(line.contains("resumed run 1"), "{line}");
+                assert!(line.contains("1 pick(s) left in flight"), "{line}");
+            }
+        }
+    }
+    assert!(completed, "the run did not complete; requested {requested:?}");
+    planning.wait_for("the completion line", GENEROUS, |l| {
+        l.contains("harvest task complete")
+    });
+
+    // Depth first (D 350, B 400, E 440, A 480, C 520 mm), each fruit once: B failed and E was
+    // in flight at the SIGKILL; neither is tried again, under new track ids too.
+    assert_eq!(requested, vec!['D', 'B', 'E', 'A', 'C']);
+    let log = attempts(&db);
+    let outcomes: Vec<_> = log.iter().map(|a| a.1.clone().unwrap_or_default()).collect();
+    assert_eq!(outcomes, ["success", "failed", "aborted", "success", "success"]);
+    let killed = killed_request.expect("the kill happened");
+    let row = log
+        .iter()
+        .find(|a| a.0 == killed.request_id)
+        .expect("the killed pick");
+    assert_eq!(row.2.as_deref(), Some(INTERRUPTED_BY_RESTART));
+    assert_eq!(
+        std::fs::metadata(&db).expect("db").permissions().mode() & 0o777,
+        0o600,
+        "the harvest log is owner-only"
+    );
+    let read = HarvestLog::open_read_only(&db).expect("log");
+    assert_eq!(read.integrity_check().expect("check"), "ok");
+
+    planning.signal(Signal::SIGTERM);
+    assert!(planning.wait_exit(GENEROUS).success(), "exit 0 on SIGTERM");
+    stop.store(true, Ordering::Relaxed);
+    publisher.join().expect("publisher");
+}
+
+#[test]
+fn a_missing_or_lost_hwio_server_holds_picking_and_aborts_the_lost_pick() {
+    let ns = unique_namespace("planlost");
+    let (config, db) = config("planlost", &ns);
+    let fruits = [
+        Fruit {
+            name: 'A',
+            camera_mm: [0.0, 0.0, 420.0],
+            fate: Fate::Success,
+        },
+        Fruit {
+            name: 'B',
+            camera_mm: [50.0, 0.0, 470.0],
+            fate: Fate::Success,
+        },
+    ];
+    let world = Arc::new(Mutex::new(World {
+        on_plant: fruits.iter().enumerate().map(|(i, f)| (i, f.camera_mm)).collect(),
+        epoch: 1,
+        ..Default::default()
+    }));
+    let stop = Arc::new(AtomicBool::new(false));
+    let publisher = spawn_publisher(ns.clone(), world.clone(), stop.clone());
+    let (mut planning, _) = spawn_planning(&config);
+    planning.wait_for("the missing server line", GENEROUS, |l| {
+        l.contains("no hwio pick server")
+    });
+
+    ipc::init_logging();
+    let node = create_named_node("planningtesthwio2").expect("node");
+    let receive = |server: &RequestServer<PickRequest, PickResult>| {
+        let deadline = Instant::now() + GENEROUS;
+        loop {
+            if let Some(a) = server.receive().expect("receive") {
+                return a;
+            }
+            assert!(Instant::now() < deadline, "no pick request");
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    };
+    // The server appears: planning picks the nearest fruit.
+    let server = RequestServer::<PickRequest, PickResult>::new(&node, &pick(&ns)).expect("server");
+    let first = receive(&server);
+    let req = *first.payload();
+    assert_eq!(fruits[fruit_of(&fruits, &req)].name, 'A');
+    // The server goes away mid-pick without answering.
+    drop(first);
+    drop(server);
+    planning.wait_for("the lost pick", GENEROUS, |l| {
+        l.contains("aborted (hwio pick server went away")
+    });
+    planning.wait_for("the missing server line", GENEROUS, |l| {
+        l.contains("no hwio pick server")
+    });
+    // It comes back: the next fruit, never the lost one again (no retries configured).
+    let server = RequestServer::<PickRequest, PickResult>::new(&node, &pick(&ns)).expect("server");
+    let second = receive(&server);
+    let req2 = *second.payload();
+    assert_eq!(fruits[fruit_of(&fruits, &req2)].name, 'B');
+    server
+        .respond(&second, &result(&req2, PickOutcome::Success, "in the basket"))
+        .expect("respond");
+    drop(second);
+    planning.wait_for("the committed outcome", GENEROUS, |l| {
+        l.contains(&format!("pick {:#x}", req2.request_id)) && l.contains("success")
+    });
+    let log = attempts(&db);
+    assert_eq!(log.len(), 2);
+    assert_eq!(log[0].1.as_deref(), Some("aborted"));
+    assert_eq!(log[1].1.as_deref(), Some("success"));
+
+    planning.signal(Signal::SIGTERM);
+    assert!(planning.wait_exit(GENEROUS).success());
+    stop.store(true, Ordering::Relaxed);
+    publisher.join().expect("publisher");
+}
