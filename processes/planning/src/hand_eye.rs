@@ -174,6 +174,25 @@ pub struct HandEyeOutputJson {
     #[serde(rename = "tool_T_camera")]
     pub tool_T_camera: [f64; 16],
     pub residuals: Residuals,
+    /// With `--truth-config`: the distance of the result from the known transform.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub error_vs_truth: Option<TruthError>,
+}
+
+/// How far a calibration is from the true `tool_T_camera` (simulated runs, where it is known).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct TruthError {
+    pub translation_mm: f64,
+    pub rotation_deg: f64,
+}
+
+impl TruthError {
+    pub fn between(x: &Isometry3<f64>, truth: &Isometry3<f64>) -> Self {
+        Self {
+            translation_mm: (x.translation.vector - truth.translation.vector).norm(),
+            rotation_deg: x.rotation.angle_to(&truth.rotation).to_degrees(),
+        }
+    }
 }
 
 fn rows(m: &Matrix3<f64>) -> [[f64; 3]; 3] {
@@ -543,6 +562,7 @@ impl HandEyeSolution {
             t_cam2gripper: (self.tool_T_camera.translation.vector / 1000.0).into(),
             tool_T_camera: pose::isometry_to_row_major(&self.tool_T_camera),
             residuals: self.residuals,
+            error_vs_truth: None,
         }
     }
 }
@@ -559,6 +579,10 @@ pub struct HandEyeArgs {
     /// Where to write the result (default: stdout).
     #[arg(long, value_name = "FILE")]
     pub out: Option<PathBuf>,
+    /// A configuration whose `planning.tool_T_camera` is the truth (the one given to
+    /// `pepper calibrate simulate`): the error of the result against it is reported.
+    #[arg(long, value_name = "FILE")]
+    pub truth_config: Option<PathBuf>,
 }
 
 /// Reads, solves and writes; the solution is returned for callers that want it.
@@ -574,7 +598,22 @@ pub fn run_hand_eye(args: &HandEyeArgs) -> anyhow::Result<HandEyeOutputJson> {
     })?;
     let obs = observations_from_json(input.poses()).with_context(|| args.input.display().to_string())?;
     let solution = calibrate(&obs, args.method).with_context(|| args.input.display().to_string())?;
-    let out = solution.to_json(obs.len());
+    let mut out = solution.to_json(obs.len());
+    if let Some(p) = &args.truth_config {
+        let cfg = pepper_config::load(p)?;
+        let truth = pose::isometry_from_row_major(&cfg.planning.tool_T_camera)
+            .with_context(|| format!("{}: planning.tool_T_camera", p.display()))?;
+        let e = TruthError::between(&solution.tool_T_camera, &truth);
+        eprintln!(
+            "{:?} from {} poses: {:.3} mm, {:.4} deg from the true tool_T_camera of {}",
+            args.method,
+            obs.len(),
+            e.translation_mm,
+            e.rotation_deg,
+            p.display()
+        );
+        out.error_vs_truth = Some(e);
+    }
     let text = serde_json::to_string_pretty(&out).context("serialising the result")? + "\n";
     match &args.out {
         Some(p) => std::fs::write(p, text).with_context(|| format!("{}: cannot write", p.display()))?,
@@ -779,6 +818,9 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let obs_path = dir.path().join("obs.json");
         let out_path = dir.path().join("he.json");
+        // An empty config is the defaults: the truth `simulate` used without --config.
+        let truth_path = dir.path().join("truth.toml");
+        std::fs::write(&truth_path, "").unwrap();
         let o = obs_path.to_str().unwrap();
         let Cmd::Simulate(sim) = Cli::try_parse_from([
             "c",
@@ -805,6 +847,8 @@ mod tests {
             "horaud",
             "--out",
             out_path.to_str().unwrap(),
+            "--truth-config",
+            truth_path.to_str().unwrap(),
         ])
         .unwrap()
         .cmd
@@ -828,6 +872,8 @@ mod tests {
             pose::isometry_from_row_major(&pepper_config::PlanningConfig::default().tool_T_camera).unwrap();
         let (mm, deg) = errors(&x, &truth);
         assert!(mm < 2.0 && deg < 0.5, "{mm} mm {deg} deg");
+        let reported = written.error_vs_truth.expect("error against the truth");
+        assert!((reported.translation_mm - mm).abs() < 1e-6 && (reported.rotation_deg - deg).abs() < 1e-6);
         assert!(
             (written.t_cam2gripper[1] - x.translation.y / 1000.0).abs() < 1e-12,
             "metres"
@@ -843,6 +889,7 @@ mod tests {
             input: dir.path().join("missing.json"),
             method: HandEyeMethod::Park,
             out: None,
+            truth_config: None,
         };
         assert!(run_hand_eye(&bad)
             .unwrap_err()
