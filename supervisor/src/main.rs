@@ -56,6 +56,32 @@ enum Command {
         #[command(subcommand)]
         command: ConfigCommand,
     },
+    /// Print the harvest log: one run's attempts as CSV or JSON (docs/planning.md).
+    Log(pepper_planning::log_cli::LogArgs),
+    /// Calibration tools.
+    Calibrate {
+        #[command(subcommand)]
+        command: CalibrateCommand,
+    },
+}
+
+#[derive(Subcommand)]
+enum CalibrateCommand {
+    /// Eye-in-hand calibration (tool_T_camera) from pose pairs in OpenCV's names.
+    HandEye(pepper_planning::hand_eye::HandEyeArgs),
+    /// Write simulated pose pairs whose truth is a config's planning.tool_T_camera.
+    Simulate(pepper_planning::hand_eye_sim::CalibrateSimArgs),
+}
+
+/// Runs a tool command: prints its error and exits 1 on failure.
+fn tool(result: anyhow::Result<()>) -> ExitCode {
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("{e:#}");
+            ExitCode::FAILURE
+        }
+    }
 }
 
 #[derive(Subcommand)]
@@ -78,6 +104,13 @@ fn main() -> ExitCode {
     pepper_shared_types::stage::init_stage_logging();
     let cli = Cli::parse();
     match cli.command {
+        Command::Log(args) => tool(pepper_planning::log_cli::run_log(&args)),
+        Command::Calibrate {
+            command: CalibrateCommand::HandEye(args),
+        } => tool(pepper_planning::hand_eye::run_hand_eye(&args).map(|_| ())),
+        Command::Calibrate {
+            command: CalibrateCommand::Simulate(args),
+        } => tool(pepper_planning::hand_eye_sim::run_calibrate_sim(&args)),
         Command::Record { config, out, seconds } => {
             let capture = match pepper_supervisor::child::stage_binary("capture") {
                 Ok(p) => p,
