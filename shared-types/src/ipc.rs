@@ -321,9 +321,17 @@ impl FrameSubscriber {
 
 /// Waits for a notification. A signal (SIGTERM, SIGINT) interrupting the wait is not an error:
 /// the caller's next `Node::wait` reports the termination request.
+///
+/// A timeout under one microsecond polls instead: iceoryx2 sets it as the socket's
+/// `SO_RCVTIMEO`, in whole microseconds, and a zero `SO_RCVTIMEO` means "block forever".
 fn wait_listener(listener: &Listener<Svc>, timeout: Duration, name: &str) -> Result<(), IpcError> {
     use iceoryx2::port::listener::ListenerWaitError;
-    match listener.timed_wait(|_| {}, timeout) {
+    let waited = if timeout < Duration::from_micros(1) {
+        listener.try_wait(|_| {})
+    } else {
+        listener.timed_wait(|_| {}, timeout)
+    };
+    match waited {
         Ok(_) | Err(ListenerWaitError::InterruptSignal) => Ok(()),
         Err(e) => Err(err("wait", name, e)),
     }
@@ -536,6 +544,32 @@ impl<Req: Message, Resp: Message> RequestServer<Req, Resp> {
         active
             .send_copy(*response)
             .map_err(|e| err("response send", &self.name, e))
+    }
+}
+
+#[cfg(test)]
+mod wait_tests {
+    use super::*;
+
+    /// A zero (or sub-microsecond) timeout returns at once instead of blocking forever.
+    #[test]
+    fn zero_and_tiny_timeouts_do_not_block() {
+        init_logging();
+        let (tx, rx) = std::sync::mpsc::channel();
+        // Ports are not Send: the waiting side lives in its own thread, so a hang fails the test.
+        std::thread::spawn(move || {
+            let name = format!("pepper/wz{}/heartbeat", std::process::id());
+            let node = create_named_node("waittest").unwrap();
+            let sub = MessageSubscriber::<u64>::new(&node, &name).unwrap();
+            for t in [Duration::ZERO, Duration::from_nanos(500)] {
+                sub.wait(t).unwrap();
+            }
+            let _ = tx.send(());
+        });
+        assert!(
+            rx.recv_timeout(Duration::from_secs(30)).is_ok(),
+            "a zero timeout blocked"
+        );
     }
 }
 
