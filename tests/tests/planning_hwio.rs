@@ -1,0 +1,210 @@
+//! pepper-planning and pepper-hwio together on the emulators: the FR5 controller over loopback
+//! XML-RPC and its state stream, the STM32 board over a pty, and the harvest physics deciding
+//! what each close does. The test plays tracking only (stable tracks of the true junctions, seen
+//! from the initial pose); everything from the pick request to the harvest log is the real code.
+//!
+//! Needs `cargo build -p pepper-planning -p pepper-hwio -p pepper-supervisor --bins` first.
+
+use nix::sys::signal::Signal;
+use pepper_integration_tests::{bin_dir, repo_root, unique_namespace, write_config, Spawned, GENEROUS};
+use pepper_planning::harvest_log::HarvestLog;
+use pepper_planning::pose;
+use pepper_shared_types::ipc::{create_named_node, MessagePublisher};
+use pepper_shared_types::time::monotonic_ns;
+use pepper_shared_types::*;
+use pepper_sim::emulators::{EmulatorRig, HarvestPhysics, HarvestPhysicsConfig, InMemoryField, Junction};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+/// Camera-frame point of a base-frame point with the arm at the initial pose.
+fn camera_of(cfg: &pepper_config::Config, base_mm: &[f64; 3]) -> [f64; 3] {
+    let home = pose::fr5_pose_to_isometry(&cfg.arm.initial_pose).expect("home");
+    let tool_T_camera = pose::isometry_from_row_major(&cfg.planning.tool_T_camera).expect("hand-eye");
+    pose::transform_point(&pose::base_T_camera(&home, &tool_T_camera).inverse(), base_mm)
+}
+
+fn track(track_id: u64, camera_mm: [f64; 3]) -> Track {
+    let p = camera_mm.map(|v| v as f32);
+    Track {
+        track_id,
+        bbox: PixelBox {
+            x_min_px: 100.0,
+            y_min_px: 100.0,
+            x_max_px: 140.0,
+            y_max_px: 140.0,
+        },
+        center_filtered_px: [120.0, 120.0],
+        point_raw_camera_mm: p,
+        point_smoothed_camera_mm: p,
+        confidence: 0.9,
+        state: TrackState::Tracked as u32,
+        flags: TRACK_FLAG_STABLE | TRACK_FLAG_HAS_SMOOTHED_POINT | TRACK_FLAG_HAS_RAW_POINT,
+        age_frames: 30,
+        frames_missing: 0,
+        _pad: 0,
+    }
+}
+
+#[test]
+fn planning_and_hwio_pick_every_fruit_depth_first_on_the_emulators() {
+    let ns = unique_namespace("planhwio");
+    let dir = std::env::temp_dir().join(format!("pepper-test-{}-planhwio-run", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("dir");
+    let db = dir.join("harvest.sqlite");
+    let device = dir.join("effector");
+    let time_scale = 8.0;
+
+    // Three junctions in front of the camera at different depths (camera Z 310, 360, 420 mm).
+    let junctions = vec![
+        Junction {
+            fruit_id: 1,
+            position_base_mm: [150.0, 700.0, 420.0],
+            occlusion: 0,
+            harvested: false,
+        },
+        Junction {
+            fruit_id: 2,
+            position_base_mm: [300.0, 650.0, 330.0],
+            occlusion: 0,
+            harvested: false,
+        },
+        Junction {
+            fruit_id: 3,
+            position_base_mm: [220.0, 760.0, 380.0],
+            occlusion: 0,
+            harvested: false,
+        },
+    ];
+    let mut rig_cfg = pepper_config::Config::default();
+    rig_cfg.arm.controller_host = "127.0.0.1".into();
+    rig_cfg.arm.rpc_port = 0;
+    rig_cfg.arm.state_port = 0;
+    rig_cfg.sim.time_scale = time_scale;
+    rig_cfg.effector.device = device.to_string_lossy().into_owned();
+    // No pushes or damage: every well-aimed close harvests, so the outcome is deterministic.
+    let physics = HarvestPhysicsConfig {
+        basket_center_mm: rig_cfg.arm.basket_center_mm,
+        push_probability: [0.0; 4],
+        damage_probability: [0.0; 4],
+        ..Default::default()
+    };
+    let rig = EmulatorRig::start_with(&rig_cfg, Box::new(InMemoryField::new(junctions.clone())), physics)
+        .expect("emulators");
+    let toml = format!(
+        "[ipc]\nnamespace = \"{ns}\"\n\n[arm]\ncontroller_host = \"127.0.0.1\"\nrpc_port = {}\nstate_port = {}\n\n\
+         [effector]\ndevice = \"{}\"\n\n[sim]\ntime_scale = {time_scale}\n\n\
+         [planning]\nharvest_log_path = \"{}\"\n\n[supervisor]\nstages = [\"sim\", \"hwio\", \"planning\"]\n",
+        rig.fr5.rpc_addr().port(),
+        rig.fr5.state_addr().port(),
+        device.display(),
+        db.display()
+    );
+    let config = write_config("planhwio", &toml);
+    let cfg = pepper_config::load(&config).expect("valid config");
+
+    // Tracking's part: the unharvested junctions as stable tracks, 30 times a second.
+    let stop = Arc::new(AtomicBool::new(false));
+    let publisher = {
+        let (stop, physics, ns, cfg) = (stop.clone(), rig.physics.clone(), ns.clone(), cfg.clone());
+        std::thread::spawn(move || {
+            ipc::init_logging();
+            let node = create_named_node("planhwiotracks").expect("node");
+            let tracks = MessagePublisher::<TrackList>::new(&node, &tracks(&ns)).expect("tracks");
+            let mut sequence = 0;
+            while !stop.load(Ordering::Relaxed) {
+                sequence += 1;
+                let now = monotonic_ns();
+                let mut list = TrackList {
+                    frame_sequence: sequence,
+                    frame_capture_time_ns: now,
+                    published_time_ns: now,
+                    frame_flags: FRAME_FLAG_DEPTH_ALIGNED,
+                    ..Default::default()
+                };
+                let left: Vec<Junction> = {
+                    let p: std::sync::MutexGuard<'_, HarvestPhysics> = physics.lock().expect("physics");
+                    p.field()
+                        .junctions()
+                        .into_iter()
+                        .filter(|j| !j.harvested)
+                        .collect()
+                };
+                for j in left {
+                    list.push(track(
+                        (1 << 32) | j.fruit_id,
+                        camera_of(&cfg, &j.position_base_mm),
+                    ));
+                }
+                tracks.publish(&list).expect("publish");
+                std::thread::sleep(Duration::from_millis(33));
+            }
+        })
+    };
+
+    let mut hwio = Spawned::new(
+        &bin_dir().join("pepper-hwio"),
+        &["--config", config.to_str().expect("utf-8")],
+        &repo_root(),
+    );
+    hwio.wait_for("hwio ready", GENEROUS, |l| l.contains("ready for picks"));
+    let mut planning = Spawned::new(
+        &bin_dir().join("pepper-planning"),
+        &["--config", config.to_str().expect("utf-8")],
+        &repo_root(),
+    );
+    planning.wait_for("the harvest log opened", GENEROUS, |l| l.contains("new run 1"));
+
+    let deadline = Instant::now() + GENEROUS * 2;
+    let completed = loop {
+        let done = HarvestLog::open_read_only(&db)
+            .and_then(|l| l.latest_run())
+            .is_ok_and(|r| r.end_reason.as_deref() == Some("complete"));
+        if done || Instant::now() > deadline {
+            break done;
+        }
+        std::thread::sleep(Duration::from_millis(200));
+    };
+    planning.drain(Duration::from_millis(200));
+    hwio.drain(Duration::from_millis(200));
+    assert!(completed, "the run did not complete");
+
+    let log = HarvestLog::open_read_only(&db).expect("log");
+    let run = log.latest_run().expect("run");
+    let attempts = log.attempts(run.run_id).expect("attempts");
+    let picked: Vec<u64> = attempts.iter().map(|a| a.track_id & 0xffff_ffff).collect();
+    assert_eq!(
+        picked,
+        vec![2, 1, 3],
+        "camera depth 310, 360, 420 mm: nearest first, each once"
+    );
+    for a in &attempts {
+        assert_eq!(a.outcome.as_deref(), Some("success"), "{a:?}");
+        let truth = junctions[(a.track_id & 0xffff_ffff) as usize - 1].position_base_mm;
+        let err = (0..3)
+            .map(|k| (a.target_base_mm[k] - truth[k]).powi(2))
+            .sum::<f64>()
+            .sqrt();
+        assert!(
+            err < 0.5,
+            "target {:?} is {err:.3} mm from the junction {truth:?}",
+            a.target_base_mm
+        );
+        // The robot time of every phase came back through hwio into the log.
+        assert!(a.phase_ms.iter().all(|p| p.is_some_and(|ms| ms > 0.0)), "{a:?}");
+    }
+    let physics = rig.physics.lock().expect("physics");
+    assert!(
+        physics.field().junctions().iter().all(|j| j.harvested),
+        "every fruit in the basket"
+    );
+    drop(physics);
+
+    planning.signal(Signal::SIGTERM);
+    assert!(planning.wait_exit(GENEROUS).success());
+    hwio.signal(Signal::SIGTERM);
+    assert!(hwio.wait_exit(GENEROUS).success());
+    stop.store(true, Ordering::Relaxed);
+    publisher.join().expect("publisher");
+}
