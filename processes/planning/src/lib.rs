@@ -5,6 +5,7 @@
 pub mod driver;
 pub mod freeze;
 pub mod hand_eye;
+pub mod hand_eye_collect;
 pub mod hand_eye_sim;
 pub mod harvest_log;
 pub mod log_cli;
