@@ -71,6 +71,8 @@ enum CalibrateCommand {
     HandEye(pepper_planning::hand_eye::HandEyeArgs),
     /// Write simulated pose pairs whose truth is a config's planning.tool_T_camera.
     Simulate(pepper_planning::hand_eye_sim::CalibrateSimArgs),
+    /// Drive the (emulated) FR5 through calibration poses and record pose pairs.
+    Collect(pepper_planning::hand_eye_collect::CollectArgs),
 }
 
 /// Runs a tool command: prints its error and exits 1 on failure.
@@ -111,6 +113,9 @@ fn main() -> ExitCode {
         Command::Calibrate {
             command: CalibrateCommand::Simulate(args),
         } => tool(pepper_planning::hand_eye_sim::run_calibrate_sim(&args)),
+        Command::Calibrate {
+            command: CalibrateCommand::Collect(args),
+        } => tool(pepper_planning::hand_eye_collect::run_collect(&args).map(|_| ())),
         Command::Record { config, out, seconds } => {
             let capture = match pepper_supervisor::child::stage_binary("capture") {
                 Ok(p) => p,
