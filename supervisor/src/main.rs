@@ -60,6 +60,34 @@ enum Command {
         #[command(subcommand)]
         command: ConfigCommand,
     },
+    /// Print the harvest log: one run's attempts as CSV or JSON (docs/planning.md).
+    Log(pepper_planning::log_cli::LogArgs),
+    /// Calibration tools.
+    Calibrate {
+        #[command(subcommand)]
+        command: CalibrateCommand,
+    },
+}
+
+#[derive(Subcommand)]
+enum CalibrateCommand {
+    /// Eye-in-hand calibration (tool_T_camera) from pose pairs in OpenCV's names.
+    HandEye(pepper_planning::hand_eye::HandEyeArgs),
+    /// Write simulated pose pairs whose truth is a config's planning.tool_T_camera.
+    Simulate(pepper_planning::hand_eye_sim::CalibrateSimArgs),
+    /// Drive the (emulated) FR5 through calibration poses and record pose pairs.
+    Collect(pepper_planning::hand_eye_collect::CollectArgs),
+}
+
+/// Runs a tool command: prints its error and exits 1 on failure.
+fn tool(result: anyhow::Result<()>) -> ExitCode {
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("{e:#}");
+            ExitCode::FAILURE
+        }
+    }
 }
 
 #[derive(Subcommand)]
@@ -84,6 +112,16 @@ fn main() -> ExitCode {
     match cli.command {
         Command::Effector(args) => pepper_hwio::cli::run(Ok(&args)),
         Command::Arm(args) => pepper_hwio::cli::run(Err(&args)),
+        Command::Log(args) => tool(pepper_planning::log_cli::run_log(&args)),
+        Command::Calibrate {
+            command: CalibrateCommand::HandEye(args),
+        } => tool(pepper_planning::hand_eye::run_hand_eye(&args).map(|_| ())),
+        Command::Calibrate {
+            command: CalibrateCommand::Simulate(args),
+        } => tool(pepper_planning::hand_eye_sim::run_calibrate_sim(&args)),
+        Command::Calibrate {
+            command: CalibrateCommand::Collect(args),
+        } => tool(pepper_planning::hand_eye_collect::run_collect(&args).map(|_| ())),
         Command::Record { config, out, seconds } => {
             let capture = match pepper_supervisor::child::stage_binary("capture") {
                 Ok(p) => p,
