@@ -228,6 +228,14 @@ impl FrameSubscriber {
             .map_err(|e| err("frame receive", "frames", e))
     }
 
+    /// Whether a frame is queued (lets a consumer that holds frames release one only when a
+    /// newer frame is waiting).
+    pub fn has_samples(&self) -> Result<bool, IpcError> {
+        self.subscriber
+            .has_samples()
+            .map_err(|e| err("frame has_samples", "frames", e))
+    }
+
     /// The newest queued frame, dropping older ones; returns it with the number skipped.
     pub fn receive_newest(&self) -> Result<(Option<FrameSample>, u64), IpcError> {
         let mut newest = None;
