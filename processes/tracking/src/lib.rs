@@ -22,6 +22,7 @@ pub mod kalman;
 pub mod mot;
 pub mod offline;
 pub mod point;
+pub mod stage;
 pub mod synth;
 pub mod tracker;
 
