@@ -221,14 +221,25 @@ pub fn score(gt: &[MotRow], hyp: &[MotRow], iou_threshold: f64) -> Scores {
 /// `R_nr = sigma_res / sigma_obs` (paper Eqs. 18-19) of the x coordinate of one track's
 /// observed centers, filtered with `Q = q I4`, `R = r I2` and the paper's P0.
 pub fn kalman_noise_ratios(observed_px: &[[f64; 2]], q: f64, r: f64) -> Option<(f64, f64)> {
+    kalman_noise_ratios_with(
+        observed_px,
+        &(Matrix4::identity() * q),
+        &(Matrix2::identity() * r),
+    )
+}
+
+/// [`kalman_noise_ratios`] with any `Q` and `R` (e.g. the box-height noise model's).
+pub fn kalman_noise_ratios_with(
+    observed_px: &[[f64; 2]],
+    qm: &Matrix4<f64>,
+    rm: &Matrix2<f64>,
+) -> Option<(f64, f64)> {
     let first = *observed_px.first()?;
     let mut k = CenterKalman::new(first, 10.0, 1000.0);
-    let qm = Matrix4::identity() * q;
-    let rm = Matrix2::identity() * r;
     let mut filtered = vec![first[0]];
     for z in &observed_px[1..] {
-        k.predict(1.0, &qm);
-        k.update(*z, &rm);
+        k.predict(1.0, qm);
+        k.update(*z, rm);
         filtered.push(k.center_px()[0]);
     }
     let obs: Vec<f64> = observed_px.iter().map(|p| p[0]).collect();

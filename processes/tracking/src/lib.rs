@@ -22,9 +22,12 @@ pub mod kalman;
 pub mod mot;
 pub mod offline;
 pub mod point;
+pub mod report;
 pub mod stage;
 pub mod synth;
+pub mod synth3d;
 pub mod tracker;
 
 pub use cli::{run_track, TrackArgs};
+pub use report::{run_eval_tracking, EvalTrackingArgs};
 pub use tracker::{StepStats, TrackEntry, Tracker, TrackerError};

@@ -54,6 +54,17 @@ impl SynthParams {
         }
     }
 
+    /// Peppers on a still day, the regime the paper's fixed `R = 1 px^2` was tuned for: sub-pixel
+    /// detector jitter and a sway of a few pixels.
+    pub fn peppers_calm(seed: u64) -> Self {
+        Self {
+            sway_per_height: 0.03,
+            jitter_per_height: 0.01,
+            size_jitter: 0.02,
+            ..Self::peppers(seed)
+        }
+    }
+
     /// Pedestrian-like boxes (MOTChallenge scale) with noisy detections.
     pub fn pedestrians(seed: u64) -> Self {
         Self {
@@ -123,7 +134,7 @@ fn uniform(rng: &mut ChaCha8Rng, r: [f64; 2]) -> f64 {
 }
 
 /// A normal draw by Box-Muller (one of the pair; the generator is not speed-critical).
-fn normal(rng: &mut ChaCha8Rng, std: f64) -> f64 {
+pub(crate) fn normal(rng: &mut ChaCha8Rng, std: f64) -> f64 {
     if std <= 0.0 {
         return 0.0;
     }

@@ -1,0 +1,576 @@
+//! `pepper eval tracking`: the paper's tracking experiments (Tables 3-6 and the 3D stage) on
+//! synthetic sequences with ground truth, for the `paper` and `default` presets side by side,
+//! written as a Markdown report plus the MOTChallenge files of Table 4 for py-motmetrics.
+
+use crate::depth::DepthInput;
+use crate::eval::{kalman_noise_ratios, kalman_noise_ratios_with, score, Scores};
+use crate::mot::{write_file, MotRow};
+use crate::offline::{format_results, track_mot_rows};
+use crate::synth::{crossing, generate, normal, SynthParams, SynthSequence};
+use crate::synth3d::{Frame3d, Scene3d, Scene3dParams};
+use crate::tracker::{noise_matrices, Tracker};
+use anyhow::Context as _;
+use pepper_config::{TrackingConfig, TrackingPreset};
+use rand::SeedableRng;
+use std::fmt::Write as _;
+use std::path::PathBuf;
+
+/// Camera rate of the 3D scenes, for times in seconds.
+pub const FPS: f64 = 30.0;
+
+/// Run the paper's tracking experiments and write the report.
+#[derive(Debug, Clone, clap::Args)]
+pub struct EvalTrackingArgs {
+    /// Directory for report.md and the MOTChallenge files.
+    #[arg(long, value_name = "DIR", default_value = "target/eval/tracking")]
+    pub out: PathBuf,
+    /// Seeds per scenario (each seed is a different sequence).
+    #[arg(long, default_value_t = 3)]
+    pub seeds: u64,
+    /// Frames per sequence (the paper's Table 4 has 300).
+    #[arg(long, default_value_t = 300)]
+    pub frames: u32,
+}
+
+fn preset_cfg(p: TrackingPreset, iou_only: bool) -> TrackingConfig {
+    let mut c = TrackingConfig::preset(p);
+    c.iou_only = iou_only;
+    c
+}
+
+fn add(a: &mut Scores, b: &Scores) {
+    a.frames += b.frames;
+    a.gt_boxes += b.gt_boxes;
+    a.hyp_boxes += b.hyp_boxes;
+    a.matches += b.matches;
+    a.misses += b.misses;
+    a.false_positives += b.false_positives;
+    a.id_switches += b.id_switches;
+    a.idtp += b.idtp;
+    a.pairs += b.pairs;
+    a.pair_id_matches += b.pair_id_matches;
+    a.pair_id_switches += b.pair_id_switches;
+}
+
+/// Sums of several sequences' scores, with the ratios recomputed from the sums.
+fn total(parts: &[Scores]) -> Scores {
+    let mut t = Scores::default();
+    for p in parts {
+        add(&mut t, p);
+    }
+    let r = |a: f64, b: f64| if b > 0.0 { a / b } else { 0.0 };
+    t.mota = 1.0
+        - r(
+            (t.misses + t.false_positives + t.id_switches) as f64,
+            t.gt_boxes as f64,
+        );
+    t.idf1 = r(2.0 * t.idtp as f64, (t.gt_boxes + t.hyp_boxes) as f64);
+    t.id_matching_rate = r(t.pair_id_matches as f64, t.pairs as f64);
+    t.association_accuracy = r(
+        (t.matches - t.id_switches.min(t.matches)) as f64,
+        t.matches as f64,
+    );
+    t.miss_rate = r(t.misses as f64, t.gt_boxes as f64);
+    t
+}
+
+fn run_scored(seqs: &[SynthSequence], cfg: &TrackingConfig) -> anyhow::Result<(Scores, Vec<Vec<MotRow>>)> {
+    let mut parts = Vec::new();
+    let mut results = Vec::new();
+    for s in seqs {
+        let (res, _) = track_mot_rows(&s.det, cfg, None)?;
+        parts.push(score(&s.gt, &res, 0.5));
+        results.push(res);
+    }
+    Ok((total(&parts), results))
+}
+
+/// The scenarios of Table 4.
+pub fn scenarios(seeds: u64, frames: u32) -> Vec<(&'static str, &'static str, Vec<SynthSequence>)> {
+    let many = |f: fn(u64) -> SynthParams| {
+        (0..seeds)
+            .map(|s| generate(&SynthParams { frames, ..f(s) }))
+            .collect::<Vec<_>>()
+    };
+    vec![
+        (
+            "peppers",
+            "8 peppers in a breeze, 1280x720, boxes 30-60 px, sway 0.15 h, jitter 0.03 h",
+            many(SynthParams::peppers),
+        ),
+        (
+            "peppers-calm",
+            "the same peppers on a still day: sway 0.03 h, jitter 0.01 h (sub-pixel)",
+            many(SynthParams::peppers_calm),
+        ),
+        (
+            "cluster",
+            "12 targets in 640x480 moving 1-3 px/frame: boxes overlap often",
+            many(SynthParams::cluster),
+        ),
+        (
+            "crossing",
+            "4 pairs walking through each other, 4 px/frame, boxes overlapping for ~10 frames",
+            (0..seeds)
+                .map(|s| crossing(4, frames.min(120), 4.0, 50.0, 0.05, 0.03, s))
+                .collect(),
+        ),
+        (
+            "pedestrians",
+            "15 pedestrian boxes (MOTChallenge scale), 0.5-4 px/frame, 10% misses, 0.5 FP/frame",
+            many(SynthParams::pedestrians),
+        ),
+    ]
+}
+
+/// Paper Table 3 (theta, pairs, ID matches, ID switches, rate %).
+pub const PAPER_TABLE3: [(f64, u32, u32, u32, f64); 5] = [
+    (0.1, 400, 400, 0, 100.0),
+    (0.3, 400, 400, 0, 100.0),
+    (0.5, 400, 376, 24, 94.0),
+    (0.7, 400, 260, 140, 65.0),
+    (0.9, 400, 41, 359, 10.25),
+];
+/// Paper Table 5 (q, R_ns, R_nr) with R = 10 I2.
+pub const PAPER_TABLE5: [(f64, f64, f64); 5] = [
+    (0.001, 0.2437, 0.9344),
+    (0.01, 0.4658, 0.7680),
+    (0.1, 0.6198, 0.7289),
+    (1.0, 0.7271, 0.5417),
+    (10.0, 0.7728, 0.3864),
+];
+/// Paper Table 6 (r, R_ns, R_nr) with Q = 0.01 I4.
+pub const PAPER_TABLE6: [(f64, f64, f64); 5] = [
+    (0.1, 0.7769, 0.5478),
+    (1.0, 0.5155, 0.7338),
+    (5.0, 0.8843, 0.6074),
+    (10.0, 0.7101, 0.6972),
+    (50.0, 0.5585, 0.7842),
+];
+
+/// The paper's 60-frame breeze sequence, synthesised: a junction swaying a few pixels with
+/// detector jitter; the x coordinate is what Tables 5 and 6 score.
+pub fn breeze_track(seed: u64) -> Vec<[f64; 2]> {
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    (0..60)
+        .map(|t| {
+            let t = t as f64;
+            let sway = (t / 9.0).sin() + 0.3 * (t / 3.7).sin();
+            [
+                640.0 + sway + normal(&mut rng, 2.5),
+                360.0 + 0.5 * sway + normal(&mut rng, 2.5),
+            ]
+        })
+        .collect()
+}
+
+/// Statistics of one 3D variant (raw, 3-sigma mean, smoothed).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct PointStats {
+    pub samples: u64,
+    pub mean_mm: f64,
+    pub p95_mm: f64,
+    pub max_mm: f64,
+    /// RMS of the frame-to-frame change of the error vector, mm: how far the target handed to
+    /// the arm jumps between frames beyond the junction's own motion.
+    pub jitter_mm: f64,
+}
+
+fn point_stats(errors: &mut [f64], jumps: &[f64]) -> PointStats {
+    if errors.is_empty() {
+        return PointStats::default();
+    }
+    errors.sort_by(f64::total_cmp);
+    let n = errors.len();
+    PointStats {
+        samples: n as u64,
+        mean_mm: errors.iter().sum::<f64>() / n as f64,
+        p95_mm: errors[((n as f64 * 0.95) as usize).min(n - 1)],
+        max_mm: errors[n - 1],
+        jitter_mm: if jumps.is_empty() {
+            0.0
+        } else {
+            (jumps.iter().map(|j| j * j).sum::<f64>() / jumps.len() as f64).sqrt()
+        },
+    }
+}
+
+/// The 3D stage against ground truth.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Point3dReport {
+    pub raw: PointStats,
+    pub three_sigma: PointStats,
+    pub smoothed: PointStats,
+    /// Smoothed error over the frames a track is flagged stable (what planning may act on).
+    pub stable: PointStats,
+    /// Time from a track's first detection to its first stable frame, s (median, max), and
+    /// the tracks that became stable of those seen.
+    pub to_stable_median_s: f64,
+    pub to_stable_max_s: f64,
+    pub tracks_stable: u32,
+    pub tracks: u32,
+    pub frames_with_outlier_rejected: u64,
+}
+
+/// Per track: its target, first frame, first stable frame, and the previous error vector of
+/// each estimate.
+type TrackSeen = (usize, u32, Option<u32>, [Option<[f64; 3]>; 4]);
+
+/// Ratios of one noise setting on one track.
+type RatioFn<'a> = &'a dyn Fn(&[[f64; 2]]) -> Option<(f64, f64)>;
+
+/// Runs the tracker with depth on synthetic 3D scenes and scores its picking points.
+pub fn evaluate_3d(cfg: &TrackingConfig, seeds: u64, frames: u32) -> anyhow::Result<Point3dReport> {
+    let dist = |a: [f64; 3], b: [f64; 3]| {
+        ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
+    };
+    let mut errs: [Vec<f64>; 4] = Default::default();
+    let mut jumps: [Vec<f64>; 4] = Default::default();
+    let mut to_stable = Vec::new();
+    let mut rep = Point3dReport::default();
+    for seed in 0..seeds {
+        let mut scene = Scene3d::new(Scene3dParams::peppers(seed));
+        let (w, h) = (scene.params.width_px, scene.params.height_px);
+        let mut tracker = Tracker::new(cfg, 1)?;
+        let mut f = Frame3d::default();
+        // Per track id: target, first frame, stable-at frame, previous error vectors.
+        let mut info: std::collections::HashMap<u64, TrackSeen> = Default::default();
+        for frame in 0..frames {
+            scene.next_frame(&mut f);
+            let plane = crate::depth::DepthPlane::new(w, h, &f.depth_z16)?;
+            let depth = DepthInput::new(plane, scene.intrinsics, 0.001)?;
+            tracker.step(&f.detections, 1.0, Some(&depth))?;
+            for t in tracker.tracks() {
+                let Some(di) = t.detection_index else { continue };
+                let target = f.detection_target[di];
+                let e = info.entry(t.id).or_insert((target, frame, None, [None; 4]));
+                let truth = f.truth_mm[target];
+                let stable = t.points.is_stable();
+                if stable && e.2.is_none() {
+                    e.2 = Some(frame);
+                }
+                if t.last_point.rejected > 0 {
+                    rep.frames_with_outlier_rejected += 1;
+                }
+                let est = [
+                    t.last_point.raw_mm,
+                    t.last_point.filtered_mm,
+                    t.points.smoothed_mm(),
+                    if stable { t.points.smoothed_mm() } else { None },
+                ];
+                for k in 0..4 {
+                    let Some(p) = est[k] else {
+                        e.3[k] = None;
+                        continue;
+                    };
+                    let ev = [p[0] - truth[0], p[1] - truth[1], p[2] - truth[2]];
+                    errs[k].push(dist(p, truth));
+                    if let Some(prev) = e.3[k] {
+                        jumps[k].push(dist(ev, prev));
+                    }
+                    e.3[k] = Some(ev);
+                }
+            }
+        }
+        for (_, first, stable_at, _) in info.values() {
+            rep.tracks += 1;
+            if let Some(s) = stable_at {
+                rep.tracks_stable += 1;
+                to_stable.push((s - first + 1) as f64 / FPS);
+            }
+        }
+    }
+    let [e0, e1, e2, e3] = &mut errs;
+    rep.raw = point_stats(e0, &jumps[0]);
+    rep.three_sigma = point_stats(e1, &jumps[1]);
+    rep.smoothed = point_stats(e2, &jumps[2]);
+    rep.stable = point_stats(e3, &jumps[3]);
+    to_stable.sort_by(f64::total_cmp);
+    if !to_stable.is_empty() {
+        rep.to_stable_median_s = to_stable[to_stable.len() / 2];
+        rep.to_stable_max_s = to_stable[to_stable.len() - 1];
+    }
+    Ok(rep)
+}
+
+fn pct(x: f64) -> String {
+    format!("{:.2}", 100.0 * x)
+}
+
+/// Builds the report; `progress` gets one line per experiment. Returns the Markdown and the
+/// MOTChallenge files (relative path, text) of Table 4.
+pub fn build_report(
+    seeds: u64,
+    frames: u32,
+    mut progress: impl FnMut(&str),
+) -> anyhow::Result<(String, Vec<(String, String)>)> {
+    let seeds = seeds.max(1);
+    let mut md = String::new();
+    let mut files = Vec::new();
+    let presets = [TrackingPreset::Paper, TrackingPreset::Default];
+    writeln!(
+        md,
+        "# Tracking evaluation (`pepper eval tracking --seeds {seeds}`)\n\n\
+         Synthetic sequences with ground truth (`processes/tracking/src/synth.rs`, `synth3d.rs`), \
+         {seeds} seed(s) per scenario, summed. Scored at IoU 0.5 against ground truth with the \
+         py-motmetrics matching rules (`eval.rs`). `paper` is the paper's exact setting, \
+         `default` the shipped one (box-size noise model, predicted box, IoU gate 0.3, cascade, \
+         MAD outlier rule, K = 5).\n"
+    )?;
+
+    // Table 3.
+    writeln!(
+        md,
+        "## Table 3: IoU threshold theta\n\n\
+         A *pair* is a ground-truth object present in two consecutive frames; an *ID match* when it \
+         is matched to the same track id in both, an *ID switch* otherwise (a lost match counts, as \
+         the paper's 359 of 400 at theta = 0.9 imply). The gate theta replaces each preset's own."
+    )?;
+    for (scenario, params) in [
+        (
+            "peppers in a breeze",
+            SynthParams::peppers as fn(u64) -> SynthParams,
+        ),
+        ("peppers on a still day", SynthParams::peppers_calm),
+    ] {
+        progress(&format!("table 3: {scenario}"));
+        let seqs: Vec<SynthSequence> = (0..seeds)
+            .map(|s| generate(&SynthParams { frames, ..params(s) }))
+            .collect();
+        writeln!(
+            md,
+            "\n### {scenario}\n\n\
+             | theta | paper: pairs | paper: ID matches | paper: switches | paper: rate % | method | pairs | ID matches | switches | rate % | IDF1 |\n\
+             |---|---|---|---|---|---|---|---|---|---|---|"
+        )?;
+        for (theta, pp, pm, ps, pr) in PAPER_TABLE3 {
+            let rows = [
+                (TrackingPreset::Paper, true),
+                (TrackingPreset::Paper, false),
+                (TrackingPreset::Default, false),
+            ];
+            for (k, (p, iou_only)) in rows.iter().enumerate() {
+                let mut cfg = preset_cfg(*p, *iou_only);
+                cfg.iou_gate = theta;
+                let (s, _) = run_scored(&seqs, &cfg)?;
+                let paper_cols = if k == 0 {
+                    format!("{theta} | {pp} | {pm} | {ps} | {pr}")
+                } else {
+                    " | | | | ".to_string()
+                };
+                writeln!(
+                    md,
+                    "| {paper_cols} | {p}, {} | {} | {} | {} | {} | {:.3} |",
+                    if *iou_only { "IoU only" } else { "fusion" },
+                    s.pairs,
+                    s.pair_id_matches,
+                    s.pair_id_switches,
+                    pct(s.id_matching_rate),
+                    s.idf1
+                )?;
+            }
+        }
+    }
+
+    // Table 4.
+    writeln!(
+        md,
+        "\n## Table 4: IoU-only vs. fusion\n\n\
+         Paper (300 annotated frames): IoU-only (theta = 0.5): 40 ID switches, association accuracy \
+         84.47 %, miss rate 19.5 %; fusion: 18, 92.48 %, 22.67 %.\n\n\
+         *ID switches* are CLEAR-MOT switches; *association accuracy* = (matches - switches) / \
+         matches; *miss rate* = misses / ground-truth boxes. MOTA and IDF1 as py-motmetrics defines \
+         them; the sequences and results are written under `mot/` for \
+         `tools/eval/motmetrics_score.py`.\n\n\
+         | scenario | method | gt boxes | ID switches | assoc. acc. % | miss rate % | MOTA | IDF1 |\n\
+         |---|---|---|---|---|---|---|---|"
+    )?;
+    for (name, _, seqs) in scenarios(seeds, frames) {
+        progress(&format!("table 4: {name}"));
+        for (si, s) in seqs.iter().enumerate() {
+            files.push((format!("mot/{name}-{si}/gt.txt"), gt_text(&s.gt)));
+            files.push((format!("mot/{name}-{si}/det.txt"), gt_text(&s.det)));
+        }
+        for p in presets {
+            for iou_only in [true, false] {
+                let cfg = preset_cfg(p, iou_only);
+                let (s, results) = run_scored(&seqs, &cfg)?;
+                let method = format!("{p}, {}", if iou_only { "IoU only" } else { "fusion" });
+                for (si, r) in results.iter().enumerate() {
+                    let tag = format!("{p}-{}", if iou_only { "iou" } else { "fusion" });
+                    files.push((format!("mot/{name}-{si}/{tag}.txt"), format_results(r)));
+                }
+                writeln!(
+                    md,
+                    "| {name} | {method} | {} | {} | {} | {} | {:.3} | {:.3} |",
+                    s.gt_boxes,
+                    s.id_switches,
+                    pct(s.association_accuracy),
+                    pct(s.miss_rate),
+                    s.mota,
+                    s.idf1
+                )?;
+            }
+        }
+    }
+    writeln!(md, "\nScenarios:\n")?;
+    for (name, what, _) in scenarios(1, 10) {
+        writeln!(md, "- `{name}`: {what}")?;
+    }
+
+    // Tables 5 and 6.
+    progress("tables 5 and 6: Kalman q and r");
+    let tracks: Vec<Vec<[f64; 2]>> = (0..seeds).map(breeze_track).collect();
+    let mean_ratios = |f: RatioFn<'_>| {
+        let v: Vec<(f64, f64)> = tracks.iter().filter_map(|t| f(t)).collect();
+        let n = v.len().max(1) as f64;
+        (
+            v.iter().map(|x| x.0).sum::<f64>() / n,
+            v.iter().map(|x| x.1).sum::<f64>() / n,
+        )
+    };
+    writeln!(
+        md,
+        "\n## Tables 5 and 6: Kalman noise (60-frame breeze track, x coordinate)\n\n\
+         R_ns = sigma_kf / sigma_obs (lower: smoother), R_nr = sigma_res / sigma_obs (Eqs. 18-19); \
+         mean over {seeds} synthetic tracks (a sway of about 1 px under a detector jitter of 2.5 px std: the paper's ratios say its track was noise-dominated).\n\n\
+         | q (R = 10 I2) | paper R_ns | paper R_nr | R_ns | R_nr |\n|---|---|---|---|---|"
+    )?;
+    for (q, pns, pnr) in PAPER_TABLE5 {
+        let (ns, nr) = mean_ratios(&|t| kalman_noise_ratios(t, q, 10.0));
+        writeln!(md, "| {q} | {pns} | {pnr} | {ns:.4} | {nr:.4} |")?;
+    }
+    writeln!(
+        md,
+        "\n| r (Q = 0.01 I4) | paper R_ns | paper R_nr | R_ns | R_nr |\n|---|---|---|---|---|"
+    )?;
+    for (r, pns, pnr) in PAPER_TABLE6 {
+        let (ns, nr) = mean_ratios(&|t| kalman_noise_ratios(t, 0.01, r));
+        writeln!(md, "| {r} | {pns} | {pnr} | {ns:.4} | {nr:.4} |")?;
+    }
+    let def = TrackingConfig::preset(TrackingPreset::Default);
+    for h in [30.0, 60.0] {
+        let (q, r) = noise_matrices(&def.kalman, h, 1.0);
+        let (ns, nr) = mean_ratios(&|t| kalman_noise_ratios_with(t, &q, &r));
+        writeln!(
+            md,
+            "| default preset, box height {h} px (R = {:.2} I2) | | | {ns:.4} | {nr:.4} |",
+            r[(0, 0)]
+        )?;
+    }
+
+    // The 3D stage.
+    writeln!(
+        md,
+        "\n## The 3D stage: picking points against ground truth\n\n\
+         6 junctions at 0.35-0.8 m swaying 6 mm, 640x480, depth noise 6 mm x z^2 (z in m), 10 % \
+         holes, 8 % of frames per target with the whole patch 40-250 mm too near (a leaf in \
+         front), 1 px detector jitter, 5 % misses; {frames} frames at {FPS} FPS per seed. Error = \
+         distance to the true junction; jitter = RMS of the frame-to-frame change of the error \
+         vector. *stable* is the smoothed point over the frames the track is flagged stable. \
+         The paper reports 0.22 s of coordinate convergence (Figure 17).\n\n\
+         | preset | stage | samples | mean mm | p95 mm | max mm | jitter mm |\n|---|---|---|---|---|---|---|"
+    )?;
+    let mut stable_lines = String::new();
+    for p in presets {
+        progress(&format!("3D stage: {p}"));
+        let r = evaluate_3d(&TrackingConfig::preset(p), seeds, frames)?;
+        for (name, s) in [
+            ("raw back-projection", r.raw),
+            ("after outlier rejection (mean of inliers)", r.three_sigma),
+            ("after exponential smoothing", r.smoothed),
+            ("smoothed, while flagged stable", r.stable),
+        ] {
+            writeln!(
+                md,
+                "| {p} | {name} | {} | {:.2} | {:.2} | {:.2} | {:.2} |",
+                s.samples, s.mean_mm, s.p95_mm, s.max_mm, s.jitter_mm
+            )?;
+        }
+        writeln!(
+            stable_lines,
+            "| {p} | {} of {} | {:.3} | {:.3} |",
+            r.tracks_stable, r.tracks, r.to_stable_median_s, r.to_stable_max_s
+        )?;
+    }
+    writeln!(
+        md,
+        "\n| preset | tracks stable | first detection to stable, median s | max s |\n|---|---|---|---|\n{stable_lines}"
+    )?;
+    Ok((md, files))
+}
+
+/// Ground truth or detections as MOTChallenge text (`frame,id,x,y,w,h,conf,-1,-1,-1`).
+fn gt_text(rows: &[MotRow]) -> String {
+    let mut s = String::new();
+    for r in rows {
+        let _ = writeln!(
+            s,
+            "{},{},{:.3},{:.3},{:.3},{:.3},{:.4},-1,-1,-1",
+            r.frame, r.id, r.x_px, r.y_px, r.w_px, r.h_px, r.conf
+        );
+    }
+    s
+}
+
+/// Runs `pepper eval tracking`.
+pub fn run_eval_tracking(args: &EvalTrackingArgs) -> anyhow::Result<()> {
+    anyhow::ensure!(args.seeds >= 1, "--seeds must be at least 1");
+    anyhow::ensure!(args.frames >= 10, "--frames must be at least 10");
+    let start = std::time::Instant::now();
+    let (md, files) = build_report(args.seeds, args.frames, |line| {
+        eprintln!("[{:6.1} s] {line}", start.elapsed().as_secs_f64())
+    })?;
+    std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
+    for (rel, text) in &files {
+        let path = args.out.join(rel);
+        if let Some(dir) = path.parent() {
+            std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        }
+        write_file(&path, text)?;
+    }
+    let report = args.out.join("report.md");
+    write_file(&report, &md)?;
+    eprintln!(
+        "wrote {} and {} MOTChallenge files in {:.1} s",
+        report.display(),
+        files.len(),
+        start.elapsed().as_secs_f64()
+    );
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_3d_stage_beats_raw_back_projection() {
+        let r = evaluate_3d(&TrackingConfig::preset(TrackingPreset::Default), 1, 120).expect("runs");
+        assert!(r.tracks >= 6 && r.tracks_stable >= 6, "{r:?}");
+        assert!(r.raw.samples > 500);
+        // Outlier rejection and smoothing cut the error tail and the jitter.
+        assert!(r.smoothed.p95_mm < r.raw.p95_mm, "{r:?}");
+        assert!(r.smoothed.jitter_mm < 0.5 * r.raw.jitter_mm, "{r:?}");
+        assert!(r.stable.max_mm < 15.0, "{r:?}");
+        assert!(r.to_stable_median_s > 0.0 && r.to_stable_median_s < 1.0);
+    }
+
+    #[test]
+    fn report_has_every_table() {
+        let (md, files) = build_report(1, 40, |_| {}).expect("builds");
+        for t in [
+            "Table 3",
+            "Table 4",
+            "Tables 5 and 6",
+            "The 3D stage",
+            "| 0.9 | 400 | 41 |",
+        ] {
+            assert!(md.contains(t), "{t}");
+        }
+        assert!(files.iter().any(|(p, _)| p == "mot/peppers-0/gt.txt"));
+        assert!(files
+            .iter()
+            .any(|(p, _)| p == "mot/crossing-0/default-fusion.txt"));
+    }
+}
