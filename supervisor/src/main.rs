@@ -42,11 +42,35 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Track MOTChallenge detections offline (image plane), writing MOTChallenge results.
+    Track(pepper_tracking::TrackArgs),
+    /// The paper's experiments, regenerated as a report.
+    Eval {
+        #[command(subcommand)]
+        command: EvalCommand,
+    },
     /// Configuration tools.
     Config {
         #[command(subcommand)]
         command: ConfigCommand,
     },
+}
+
+#[derive(Subcommand)]
+enum EvalCommand {
+    /// Tracking: the paper's Tables 3-6 and the 3D stage on synthetic sequences.
+    Tracking(pepper_tracking::EvalTrackingArgs),
+}
+
+/// Runs an offline tool: its error goes to stderr and the exit status is 1.
+fn tool(result: anyhow::Result<()>) -> ExitCode {
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("{e:#}");
+            ExitCode::FAILURE
+        }
+    }
 }
 
 #[derive(Subcommand)]
@@ -69,6 +93,10 @@ fn main() -> ExitCode {
     pepper_shared_types::stage::init_stage_logging();
     let cli = Cli::parse();
     match cli.command {
+        Command::Track(args) => tool(pepper_tracking::run_track(&args)),
+        Command::Eval {
+            command: EvalCommand::Tracking(args),
+        } => tool(pepper_tracking::run_eval_tracking(&args)),
         Command::Config {
             command: ConfigCommand::Check { file },
         } => match pepper_config::load(&file) {
