@@ -110,9 +110,10 @@ pub fn scenarios(seeds: u64, frames: u32) -> Vec<(&'static str, &'static str, Ve
         ),
         (
             "crossing",
-            "4 pairs walking through each other, 4 px/frame, boxes overlapping for ~10 frames",
+            "4 pairs of 50 px boxes passing each other at 10 px/frame, rows 0.2 h apart: the boxes \
+             overlap for ~8 frames",
             (0..seeds)
-                .map(|s| crossing(4, frames.min(120), 4.0, 50.0, 0.05, 0.03, s))
+                .map(|s| crossing(4, 61, 10.0, 50.0, 0.2, 0.03, s))
                 .collect(),
         ),
         (
@@ -572,5 +573,47 @@ mod tests {
         assert!(files
             .iter()
             .any(|(p, _)| p == "mot/crossing-0/default-fusion.txt"));
+    }
+}
+
+#[cfg(test)]
+mod crossing_tests {
+    use super::*;
+
+    #[test]
+    fn default_keeps_identities_through_crossings_where_iou_only_swaps() {
+        let seqs: Vec<SynthSequence> = (0..3)
+            .map(|s| crossing(4, 61, 10.0, 50.0, 0.2, 0.03, s))
+            .collect();
+        let score_of = |p, iou_only| run_scored(&seqs, &preset_cfg(p, iou_only)).expect("runs").0;
+        let paper_iou = score_of(TrackingPreset::Paper, true);
+        let default_iou = score_of(TrackingPreset::Default, true);
+        let default = score_of(TrackingPreset::Default, false);
+        assert!(
+            paper_iou.id_switches > 10 && paper_iou.idf1 < 0.8,
+            "{paper_iou:?}"
+        );
+        assert_eq!(default.id_switches, 0, "{default:?}");
+        assert!(
+            default.idf1 > 0.99 && default.idf1 >= default_iou.idf1,
+            "{default:?}"
+        );
+    }
+
+    #[test]
+    fn default_is_at_least_as_good_as_iou_only_on_every_scenario() {
+        for (name, _, seqs) in scenarios(1, 150) {
+            let score_of = |p, iou_only| run_scored(&seqs, &preset_cfg(p, iou_only)).expect("runs").0;
+            let default = score_of(TrackingPreset::Default, false);
+            for (p, iou_only) in [(TrackingPreset::Paper, true), (TrackingPreset::Default, true)] {
+                let other = score_of(p, iou_only);
+                assert!(
+                    default.idf1 >= other.idf1 - 0.005,
+                    "{name}: default {:.3} < {p} IoU-only {:.3}",
+                    default.idf1,
+                    other.idf1
+                );
+            }
+        }
     }
 }
