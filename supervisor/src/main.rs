@@ -49,6 +49,15 @@ enum Command {
         #[command(subcommand)]
         command: EvalCommand,
     },
+    /// Record the live RealSense camera into a .bag (runs `pepper-capture record`).
+    Record {
+        #[arg(long, default_value = DEFAULT_CONFIG_PATH)]
+        config: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long, default_value_t = 10.0)]
+        seconds: f64,
+    },
     /// Configuration tools.
     Config {
         #[command(subcommand)]
@@ -97,6 +106,32 @@ fn main() -> ExitCode {
         Command::Eval {
             command: EvalCommand::Tracking(args),
         } => tool(pepper_tracking::run_eval_tracking(&args)),
+        Command::Record { config, out, seconds } => {
+            let capture = match pepper_supervisor::child::stage_binary("capture") {
+                Ok(p) => p,
+                Err(e) => {
+                    eprintln!("{e}");
+                    return ExitCode::FAILURE;
+                }
+            };
+            let status = std::process::Command::new(capture)
+                .arg("--config")
+                .arg(&config)
+                .arg("record")
+                .arg("--out")
+                .arg(&out)
+                .arg("--seconds")
+                .arg(seconds.to_string())
+                .status();
+            match status {
+                Ok(s) if s.success() => ExitCode::SUCCESS,
+                Ok(_) => ExitCode::FAILURE,
+                Err(e) => {
+                    eprintln!("cannot run pepper-capture: {e}");
+                    ExitCode::FAILURE
+                }
+            }
+        }
         Command::Config {
             command: ConfigCommand::Check { file },
         } => match pepper_config::load(&file) {
@@ -161,6 +196,7 @@ fn main() -> ExitCode {
                 &RunOptions {
                     config_path: config,
                     duration,
+                    ..Default::default()
                 },
             ) {
                 Ok(summary) => {
