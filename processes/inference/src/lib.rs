@@ -10,6 +10,7 @@ pub mod detector;
 pub mod letterbox;
 pub mod postprocess;
 pub mod runtime;
+pub mod stage;
 
 pub use detector::{
     open_model, DetectError, Detector, DetectorError, DetectorOptions, Execution, ModelInfo, StepTimes,
@@ -17,3 +18,4 @@ pub use detector::{
 pub use letterbox::Letterbox;
 pub use postprocess::{OutputLayout, PostprocessParams, Postprocessor};
 pub use runtime::{Runtime, RuntimeError};
+pub use stage::{list_for_frame, FrameGaps};
