@@ -67,4 +67,23 @@ if [ -f "$REQ" ]; then
     echo "$want" > "$stamp"
   fi
 fi
+# --- Optional: the detector training tools (ultralytics, torch) --------------------------------
+# Only with PEPPER_SETUP_TRAINING=1: CI never trains (it uses the committed ONNX model), and torch
+# from PyPI is a ~3.2 GB download. Used by tools/train-detector/train.py and bench.sh.
+if [ "${PEPPER_SETUP_TRAINING:-0}" = "1" ]; then
+  TREQ="$ROOT/tools/train-detector/requirements.txt"
+  TVENV="$LOCAL/train-venv"
+  if [ ! -x "$TVENV/bin/python" ]; then
+    say "creating $TVENV"
+    python3 -m venv "$TVENV"
+  fi
+  tstamp="$TVENV/.requirements.sha"
+  twant=$(sha256sum "$TREQ" | cut -d' ' -f1)
+  if [ "$(cat "$tstamp" 2>/dev/null)" != "$twant" ]; then
+    say "installing the training tools from $TREQ (torch: ~3.2 GB download)"
+    "$TVENV/bin/python" -m pip install --disable-pip-version-check -r "$TREQ"
+    echo "$twant" > "$tstamp"
+  fi
+  say "training tools: $TVENV/bin/python tools/train-detector/train.py --help"
+fi
 say "done"
