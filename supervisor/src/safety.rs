@@ -113,7 +113,13 @@ pub struct SafeState {
     healthy_since: Option<Instant>,
     resume_settle: Duration,
     hwio_supervised: bool,
+    /// The command in force and when it was last sent (it is repeated while the arm is stopped).
+    last_command: Option<(SafetyCommand, Instant)>,
 }
+
+/// While stopped, the SafeStop in force is re-sent (same sequence) this often: a restarted hwio
+/// learns it is in the safe state without waiting for the next change.
+const REPEAT_PERIOD: Duration = Duration::from_millis(250);
 
 /// What one poll of the safe state produced.
 #[derive(Debug, Clone)]
@@ -144,6 +150,7 @@ impl SafeState {
             healthy_since: None,
             resume_settle: Duration::from_millis(config.supervisor.resume_settle_ms),
             hwio_supervised: config.supervisor.stages.iter().any(|s| s == "hwio"),
+            last_command: None,
         })
     }
 
@@ -183,6 +190,18 @@ impl SafeState {
         };
         if let Err(e) = self.commands.publish(&cmd) {
             log::error!("safety command {kind:?} not published: {e}");
+        }
+        self.last_command = Some((cmd, Instant::now()));
+    }
+
+    fn repeat_if_due(&mut self, now: Instant) {
+        if let Some((cmd, sent)) = &mut self.last_command {
+            if now.duration_since(*sent) >= REPEAT_PERIOD {
+                *sent = now;
+                if let Err(e) = self.commands.publish(cmd) {
+                    log::warn!("safety command not repeated: {e}");
+                }
+            }
         }
     }
 
@@ -253,6 +272,9 @@ impl SafeState {
                 Err(TryRecvError::Empty) => {}
                 Err(TryRecvError::Disconnected) => self.direct = None,
             }
+        }
+        if self.active.is_some() {
+            self.repeat_if_due(now);
         }
         if !all_healthy {
             self.healthy_since = None;

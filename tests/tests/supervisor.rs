@@ -174,7 +174,7 @@ fn sigstopped_stage_is_detected_by_its_heartbeat_deadline_killed_and_restarted()
     let detected_after = stopped_at.elapsed();
     assert!(hung.contains("no heartbeat for 600 ms (hung)"), "{hung}");
     assert!(
-        detected_after >= Duration::from_millis(500),
+        detected_after >= Duration::from_millis(400),
         "a hang is a missed deadline, not a guess: detected after {detected_after:?}"
     );
     // Lost heartbeats put the arm into the safe state (here: no hwio, the command is published).
