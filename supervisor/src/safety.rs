@@ -113,13 +113,9 @@ pub struct SafeState {
     healthy_since: Option<Instant>,
     resume_settle: Duration,
     hwio_supervised: bool,
-    /// The command in force and when it was last sent (it is repeated while the arm is stopped).
-    last_command: Option<(SafetyCommand, Instant)>,
+    /// The command in force (re-sent to a restarted hwio).
+    last_command: Option<SafetyCommand>,
 }
-
-/// While stopped, the SafeStop in force is re-sent (same sequence) this often: a restarted hwio
-/// learns it is in the safe state without waiting for the next change.
-const REPEAT_PERIOD: Duration = Duration::from_millis(250);
 
 /// What one poll of the safe state produced.
 #[derive(Debug, Clone)]
@@ -191,16 +187,18 @@ impl SafeState {
         if let Err(e) = self.commands.publish(&cmd) {
             log::error!("safety command {kind:?} not published: {e}");
         }
-        self.last_command = Some((cmd, Instant::now()));
+        self.last_command = Some(cmd);
     }
 
-    fn repeat_if_due(&mut self, now: Instant) {
-        if let Some((cmd, sent)) = &mut self.last_command {
-            if now.duration_since(*sent) >= REPEAT_PERIOD {
-                *sent = now;
-                if let Err(e) = self.commands.publish(cmd) {
-                    log::warn!("safety command not repeated: {e}");
-                }
+    /// A stage became healthy. A restarted hwio gets the SafeStop in force again (same
+    /// sequence): it must know it is in the safe state before the Resume comes.
+    pub fn stage_healthy(&mut self, stage: StageId) {
+        if stage != StageId::Hwio || self.active.is_none() {
+            return;
+        }
+        if let Some(cmd) = &self.last_command {
+            if let Err(e) = self.commands.publish(cmd) {
+                log::warn!("safety command not re-sent: {e}");
             }
         }
     }
@@ -272,9 +270,6 @@ impl SafeState {
                 Err(TryRecvError::Empty) => {}
                 Err(TryRecvError::Disconnected) => self.direct = None,
             }
-        }
-        if self.active.is_some() {
-            self.repeat_if_due(now);
         }
         if !all_healthy {
             self.healthy_since = None;

@@ -295,8 +295,11 @@ pub fn run(config: &Config, opts: &RunOptions) -> Result<RunSummary, SupervisorE
         }
         let mut failures = Vec::new();
         for (i, slot) in slots.iter_mut().enumerate() {
+            let was_healthy = slot.healthy;
             if let Some(f) = check_slot(slot, i, now, missed[i], deadline, startup, opts) {
                 failures.push(f);
+            } else if slot.healthy && !was_healthy {
+                safety.stage_healthy(slot.stage);
             }
         }
         // The stop goes out before any cleanup or restart bookkeeping.
