@@ -169,3 +169,144 @@ fn stage_deaths_and_hangs_stop_the_arm_at_the_controller_then_resume() {
     assert!(run.wait_exit(GENEROUS).success());
     let _ = std::fs::remove_dir_all(&bins);
 }
+
+/// The same contract with the real hwio, on both emulators (FR5 over loopback, STM32 over a pty):
+/// planning's death is stopped by hwio, hwio's own death by the supervisor (arm and
+/// end-effector), and a probe death in the middle of a pick this test asked for aborts the pick.
+#[test]
+fn real_hwio_stops_the_arm_and_the_supervisor_stops_it_when_hwio_dies() {
+    use pepper_shared_types::ipc::{create_named_node, MessageSubscriber, RequestClient};
+    use pepper_shared_types::{ArmState, PickOutcome, PickPhase, PickRequest, PickResult, FORMAT_VERSION};
+    use pepper_sim::emulators::{Fr5EmulatorConfig, Stm32Emulator, Stm32EmulatorConfig};
+
+    if !has_binary("hwio") || !has_binary("planning") {
+        eprintln!("pepper-hwio / pepper-planning not built: skipped");
+        return;
+    }
+    let defaults = pepper_config::Config::default();
+    let ctl = Controller::start_with(Fr5EmulatorConfig {
+        initial_pose: defaults.arm.initial_pose,
+        ..Default::default()
+    });
+    let board = Stm32Emulator::start(Stm32EmulatorConfig::default(), None).expect("STM32 emulator");
+    let ns = unique_namespace("realhwio");
+    let cfg_path = write_config("realhwio", "");
+    let log_path = cfg_path.with_file_name("harvest.sqlite");
+    let toml = config(&ns, ctl.rpc_port())
+        .replace(
+            "[effector]\ndevice = \"/nonexistent/pepper-test-effector\"",
+            &format!("[effector]\ndevice = \"{}\"", board.device_path().display()),
+        )
+        .replace(
+            "call_timeout_ms = 2000",
+            &format!(
+                "call_timeout_ms = 2000\nstate_port = {}",
+                ctl.emu.state_addr().port()
+            ),
+        )
+        + &format!("[planning]\nharvest_log_path = \"{}\"\n", log_path.display());
+    let cfg = write_config("realhwio", &toml);
+    let cfg_s = path_str(&cfg);
+    let mut run = Spawned::new(
+        &bin_dir().join("pepper"),
+        &["run", "--config", &cfg_s],
+        &repo_root(),
+    );
+    run.wait_for("all healthy", GENEROUS, |l| l.contains("all 3 stages healthy"));
+    run.wait_for("hwio ready", GENEROUS, |l| l.contains("ready for picks"));
+    let mut via_hwio = Vec::new();
+    let mut direct = Vec::new();
+
+    for _ in 0..3 {
+        let pid = latest_pid(&run, "planning");
+        let killed = Instant::now();
+        kill(Pid::from_raw(pid), Signal::SIGKILL).expect("kill planning");
+        let at = wait_stop(&ctl, &mut run, killed, "StopMotion from hwio after planning died");
+        via_hwio.push(at.duration_since(killed));
+        wait_resumed(&mut run);
+        run.wait_for("hwio back home", GENEROUS, |l| l.contains("accepting picks"));
+    }
+    for _ in 0..3 {
+        let pid = latest_pid(&run, "hwio");
+        let board_before = board.commands().len();
+        let killed = Instant::now();
+        kill(Pid::from_raw(pid), Signal::SIGKILL).expect("kill hwio");
+        let at = wait_stop(&ctl, &mut run, killed, "direct StopMotion after hwio died");
+        direct.push(at.duration_since(killed));
+        run.wait_for("direct stop", GENEROUS, |l| {
+            l.contains("StopMotion acknowledged by the controller")
+        });
+        let deadline = Instant::now() + GENEROUS;
+        while !board.commands()[board_before..]
+            .iter()
+            .any(|(_, c)| format!("{c:?}").starts_with("Stop"))
+        {
+            assert!(Instant::now() < deadline, "the end-effector never got its stop");
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        run.wait_for("hwio ready again", GENEROUS, |l| l.contains("ready for picks"));
+        wait_resumed(&mut run);
+        run.wait_for("hwio back home", GENEROUS, |l| l.contains("accepting picks"));
+    }
+
+    // A pick of our own (we play planning's part), and the probe dies in the middle of it.
+    let node = create_named_node("safestatetest").expect("node");
+    let client = RequestClient::<PickRequest, PickResult>::new(&node, &pepper_shared_types::pick(&ns))
+        .expect("pick client");
+    let arm = MessageSubscriber::<ArmState>::new(&node, &pepper_shared_types::arm_state(&ns)).expect("arm");
+    let request = PickRequest {
+        format_version: FORMAT_VERSION,
+        _pad: 0,
+        request_id: 0xfeed_0001,
+        track_id: 1,
+        target_base_mm: [150.0, 600.0, 400.0],
+        requested_time_ns: pepper_shared_types::time::monotonic_ns(),
+    };
+    let pending = client.send(&request).expect("send pick");
+    let deadline = Instant::now() + GENEROUS;
+    loop {
+        assert!(Instant::now() < deadline, "the pick never started");
+        if let Ok(Some(a)) = arm.receive() {
+            if PickPhase::from_u32(a.phase).is_some_and(|p| p != PickPhase::Idle) && a.pick_request_id != 0 {
+                break;
+            }
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let pid = latest_pid(&run, "probe");
+    let killed = Instant::now();
+    kill(Pid::from_raw(pid), Signal::SIGKILL).expect("kill probe");
+    let at = wait_stop(&ctl, &mut run, killed, "StopMotion after a death mid-pick");
+    via_hwio.push(at.duration_since(killed));
+    let deadline = Instant::now() + GENEROUS;
+    let result = loop {
+        assert!(Instant::now() < deadline, "no pick result");
+        if let Ok(Some(r)) = client.receive(&pending) {
+            break r;
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    };
+    assert_eq!(
+        result.outcome,
+        PickOutcome::Aborted as u32,
+        "the interrupted pick is aborted: {}",
+        result.reason_text()
+    );
+    wait_resumed(&mut run);
+
+    let (p50, p99, max) = percentiles_ms(&via_hwio);
+    eprintln!(
+        "real hwio: death -> StopMotion at the controller via hwio: n {} p50 {p50:.1} ms p99 {p99:.1} ms max {max:.1} ms",
+        via_hwio.len()
+    );
+    let (p50, p99, max) = percentiles_ms(&direct);
+    eprintln!(
+        "real hwio: hwio death -> StopMotion at the controller, direct: n {} p50 {p50:.1} ms p99 {p99:.1} ms max {max:.1} ms",
+        direct.len()
+    );
+    for d in via_hwio.iter().chain(&direct) {
+        assert!(*d < Duration::from_secs(5), "a stop took {d:?}");
+    }
+    run.signal(Signal::SIGTERM);
+    assert!(run.wait_exit(GENEROUS).success());
+}

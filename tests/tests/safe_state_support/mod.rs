@@ -18,11 +18,14 @@ pub struct Controller {
 
 impl Controller {
     pub fn start() -> Self {
-        let emu = Fr5Emulator::start(Fr5EmulatorConfig {
+        Self::start_with(Fr5EmulatorConfig {
             start_enabled: true,
             ..Default::default()
         })
-        .expect("FR5 emulator");
+    }
+
+    pub fn start_with(cfg: Fr5EmulatorConfig) -> Self {
+        let emu = Fr5Emulator::start(cfg).expect("FR5 emulator");
         Self {
             emu,
             origin: Instant::now(),
