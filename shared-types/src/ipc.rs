@@ -323,7 +323,14 @@ impl FrameSubscriber {
 /// the caller's next `Node::wait` reports the termination request.
 fn wait_listener(listener: &Listener<Svc>, timeout: Duration, name: &str) -> Result<(), IpcError> {
     use iceoryx2::port::listener::ListenerWaitError;
-    match listener.timed_wait(|_| {}, timeout) {
+    // A zero timeout becomes SO_RCVTIMEO 0 in iceoryx2's socket waiter, which means "block
+    // forever": a loop that is late and asks for no wait would hang until the next event.
+    let waited = if timeout.is_zero() {
+        listener.try_wait(|_| {})
+    } else {
+        listener.timed_wait(|_| {}, timeout)
+    };
+    match waited {
         Ok(_) | Err(ListenerWaitError::InterruptSignal) => Ok(()),
         Err(e) => Err(err("wait", name, e)),
     }
@@ -590,6 +597,31 @@ mod request_response_tests {
         drop(pending);
         let pending = client.send(&req).unwrap();
         assert_eq!(pending.number_of_server_connections(), 0);
+    }
+}
+
+#[cfg(test)]
+mod wait_tests {
+    use super::*;
+    use crate::Heartbeat;
+
+    #[test]
+    fn a_zero_timeout_does_not_block() {
+        init_logging();
+        let name = crate::heartbeat(&format!("zw{}", std::process::id()), StageId::Probe);
+        let (tx, rx) = std::sync::mpsc::channel();
+        // On its own thread: the bug this guards against blocks forever.
+        std::thread::spawn(move || {
+            let node = create_named_node("zwtest").unwrap();
+            let sub = MessageSubscriber::<Heartbeat>::new(&node, &name).unwrap();
+            let t = std::time::Instant::now();
+            sub.wait(Duration::ZERO).unwrap();
+            let _ = tx.send(t.elapsed());
+        });
+        let took = rx
+            .recv_timeout(Duration::from_secs(20))
+            .expect("wait(Duration::ZERO) never returned");
+        assert!(took < Duration::from_secs(5), "wait(0) blocked for {took:?}");
     }
 }
 
