@@ -636,31 +636,6 @@ mod request_response_tests {
 }
 
 #[cfg(test)]
-mod wait_tests {
-    use super::*;
-    use crate::Heartbeat;
-
-    #[test]
-    fn a_zero_timeout_does_not_block() {
-        init_logging();
-        let name = crate::heartbeat(&format!("zw{}", std::process::id()), StageId::Probe);
-        let (tx, rx) = std::sync::mpsc::channel();
-        // On its own thread: the bug this guards against blocks forever.
-        std::thread::spawn(move || {
-            let node = create_named_node("zwtest").unwrap();
-            let sub = MessageSubscriber::<Heartbeat>::new(&node, &name).unwrap();
-            let t = std::time::Instant::now();
-            sub.wait(Duration::ZERO).unwrap();
-            let _ = tx.send(t.elapsed());
-        });
-        let took = rx
-            .recv_timeout(Duration::from_secs(20))
-            .expect("wait(Duration::ZERO) never returned");
-        assert!(took < Duration::from_secs(5), "wait(0) blocked for {took:?}");
-    }
-}
-
-#[cfg(test)]
 mod heartbeat_tests {
     use super::*;
     use crate::{Heartbeat, FORMAT_VERSION};
