@@ -42,16 +42,70 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// End-effector bring-up: status, open MM, close, release, stop, ping, reset.
+    Effector(pepper_hwio::cli::EffectorArgs),
+    /// Arm bring-up: status, home, stop, reset, move X Y Z [RX RY RZ].
+    Arm(pepper_hwio::cli::ArmArgs),
+    /// Track MOTChallenge detections offline (image plane), writing MOTChallenge results.
+    Track(pepper_tracking::TrackArgs),
+    /// The paper's experiments, regenerated as a report.
+    Eval {
+        #[command(subcommand)]
+        command: EvalCommand,
+    },
+    /// Record the live RealSense camera into a .bag (runs `pepper-capture record`).
+    Record {
+        #[arg(long, default_value = DEFAULT_CONFIG_PATH)]
+        config: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long, default_value_t = 10.0)]
+        seconds: f64,
+    },
     /// Configuration tools.
     Config {
         #[command(subcommand)]
         command: ConfigCommand,
+    },
+    /// Print the harvest log: one run's attempts as CSV or JSON (docs/planning.md).
+    Log(pepper_planning::log_cli::LogArgs),
+    /// Calibration tools.
+    Calibrate {
+        #[command(subcommand)]
+        command: CalibrateCommand,
     },
     /// The simulated field: detection datasets, tracking sequences, snapshots.
     Sim {
         #[command(subcommand)]
         command: pepper_sim::cli::SimCommand,
     },
+}
+
+#[derive(Subcommand)]
+enum CalibrateCommand {
+    /// Eye-in-hand calibration (tool_T_camera) from pose pairs in OpenCV's names.
+    HandEye(pepper_planning::hand_eye::HandEyeArgs),
+    /// Write simulated pose pairs whose truth is a config's planning.tool_T_camera.
+    Simulate(pepper_planning::hand_eye_sim::CalibrateSimArgs),
+    /// Drive the (emulated) FR5 through calibration poses and record pose pairs.
+    Collect(pepper_planning::hand_eye_collect::CollectArgs),
+}
+
+/// Runs a tool command: prints its error and exits 1 on failure.
+fn tool(result: anyhow::Result<()>) -> ExitCode {
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("{e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+#[derive(Subcommand)]
+enum EvalCommand {
+    /// Tracking: the paper's Tables 3-6 and the 3D stage on synthetic sequences.
+    Tracking(pepper_tracking::EvalTrackingArgs),
 }
 
 #[derive(Subcommand)]
@@ -74,6 +128,48 @@ fn main() -> ExitCode {
     pepper_shared_types::stage::init_stage_logging();
     let cli = Cli::parse();
     match cli.command {
+        Command::Effector(args) => pepper_hwio::cli::run(Ok(&args)),
+        Command::Arm(args) => pepper_hwio::cli::run(Err(&args)),
+        Command::Log(args) => tool(pepper_planning::log_cli::run_log(&args)),
+        Command::Calibrate {
+            command: CalibrateCommand::HandEye(args),
+        } => tool(pepper_planning::hand_eye::run_hand_eye(&args).map(|_| ())),
+        Command::Calibrate {
+            command: CalibrateCommand::Simulate(args),
+        } => tool(pepper_planning::hand_eye_sim::run_calibrate_sim(&args)),
+        Command::Calibrate {
+            command: CalibrateCommand::Collect(args),
+        } => tool(pepper_planning::hand_eye_collect::run_collect(&args).map(|_| ())),
+        Command::Track(args) => tool(pepper_tracking::run_track(&args)),
+        Command::Eval {
+            command: EvalCommand::Tracking(args),
+        } => tool(pepper_tracking::run_eval_tracking(&args)),
+        Command::Record { config, out, seconds } => {
+            let capture = match pepper_supervisor::child::stage_binary("capture") {
+                Ok(p) => p,
+                Err(e) => {
+                    eprintln!("{e}");
+                    return ExitCode::FAILURE;
+                }
+            };
+            let status = std::process::Command::new(capture)
+                .arg("--config")
+                .arg(&config)
+                .arg("record")
+                .arg("--out")
+                .arg(&out)
+                .arg("--seconds")
+                .arg(seconds.to_string())
+                .status();
+            match status {
+                Ok(s) if s.success() => ExitCode::SUCCESS,
+                Ok(_) => ExitCode::FAILURE,
+                Err(e) => {
+                    eprintln!("cannot run pepper-capture: {e}");
+                    ExitCode::FAILURE
+                }
+            }
+        }
         Command::Config {
             command: ConfigCommand::Check { file },
         } => match pepper_config::load(&file) {
@@ -145,6 +241,7 @@ fn main() -> ExitCode {
                 &RunOptions {
                     config_path: config,
                     duration,
+                    ..Default::default()
                 },
             ) {
                 Ok(summary) => {

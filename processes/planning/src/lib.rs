@@ -2,8 +2,10 @@
 //!
 //! Everything here is plain library code without IPC; `main.rs` wires it to the services.
 
+pub mod driver;
 pub mod freeze;
 pub mod hand_eye;
+pub mod hand_eye_collect;
 pub mod hand_eye_sim;
 pub mod harvest_log;
 pub mod log_cli;

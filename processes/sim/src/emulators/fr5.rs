@@ -387,6 +387,12 @@ impl Fr5Emulator {
         self.shared.lock().corrupt_frames = n;
     }
 
+    /// The controller goes away for good (a power cut): connections close, nothing answers.
+    pub fn power_off(&self) {
+        self.shared.lock().powered_off = true;
+        self.shared.generation.fetch_add(1, Ordering::SeqCst);
+    }
+
     /// Whether a forbidden introspection call powered the controller off.
     pub fn powered_off(&self) -> bool {
         self.shared.lock().powered_off
@@ -416,6 +422,12 @@ impl Fr5Emulator {
 
     pub fn time_scale(&self) -> f64 {
         self.shared.cfg.time_scale
+    }
+
+    /// The instant `RecordedCommand::at` counts from (to time a command against an event
+    /// in the same process).
+    pub fn started_at(&self) -> Instant {
+        self.shared.started
     }
 }
 
