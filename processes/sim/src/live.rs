@@ -264,6 +264,24 @@ mod tests {
         assert!((moved - 20.0).abs() < 1e-6, "{moved}");
     }
 
+    /// The renderer's pose convention (x, y, z, rx, ry, rz) and the FR5 emulator's kinematics
+    /// agree: when pepper-sim starts publishing, the view must not jump.
+    #[test]
+    fn the_arm_emulator_starts_where_the_renderer_assumes() {
+        use crate::emulators::{Fr5Emulator, Fr5EmulatorConfig};
+        let cfg = pepper_config::Config::default();
+        let fr5 = Fr5Emulator::start(Fr5EmulatorConfig {
+            initial_pose: cfg.arm.initial_pose,
+            ..Fr5EmulatorConfig::default()
+        })
+        .expect("emulator on free ports");
+        let emulated = fr5.pose_handle().base_T_tool_row_major();
+        let assumed = crate::Pose::from_xyz_rxryrz_deg(cfg.arm.initial_pose).to_matrix();
+        for (a, b) in emulated.iter().zip(&assumed) {
+            assert!((a - b).abs() < 1e-3, "emulator {emulated:?} renderer {assumed:?}");
+        }
+    }
+
     #[test]
     fn serial_link_replaces_only_symlinks() {
         let dir = std::env::temp_dir().join(format!("pepper-sim-link-{}", std::process::id()));
