@@ -50,7 +50,7 @@ fn emulator_config(test: &str) -> (pepper_config::Config, PathBuf) {
 }
 
 fn start(test: &str) -> Harness {
-    start_with(test, false)
+    start_with(test, Mode::Direct)
 }
 
 fn make_rig(emu_cfg: &pepper_config::Config) -> EmulatorRig {
@@ -84,12 +84,21 @@ fn free_port() -> u16 {
     l.local_addr().expect("addr").port()
 }
 
-/// `late`: hwio starts first and the emulators a second later (as when pepper-sim and
-/// pepper-hwio start together).
-fn start_with(test: &str, late: bool) -> Harness {
+#[derive(Clone, Copy, PartialEq)]
+enum Mode {
+    /// pepper-hwio spawned by the test, after the emulators.
+    Direct,
+    /// pepper-hwio first, the emulators a second later (as when pepper-sim and pepper-hwio
+    /// start together).
+    Late,
+    /// `pepper run` with stages = ["hwio"]: the supervisor spawns and watches hwio.
+    Supervised,
+}
+
+fn start_with(test: &str, mode: Mode) -> Harness {
     init_logging();
     let (mut emu_cfg, dir) = emulator_config(test);
-    let early = if late {
+    let early = if mode == Mode::Late {
         emu_cfg.arm.rpc_port = free_port();
         emu_cfg.arm.state_port = free_port();
         None
@@ -118,8 +127,15 @@ actuation_timeout_ms = 20000
 [sim]
 time_scale = {TIME_SCALE}
 [supervisor]
-stages = ["sim", "hwio"]
+{stages}
 "#,
+        stages = if mode == Mode::Supervised {
+            // No pepper-sim here: the test process holds the emulators (so robot time is
+            // wall time).
+            "stages = [\"hwio\"]\nresume_settle_ms = 300"
+        } else {
+            "stages = [\"sim\", \"hwio\"]"
+        },
         rpc = emu_cfg.arm.rpc_port,
         state = emu_cfg.arm.state_port,
         device = emu_cfg.effector.device,
@@ -129,11 +145,20 @@ stages = ["sim", "hwio"]
     let client = RequestClient::new(&node, &pepper_shared_types::pick(&ns)).expect("pick client");
     let safety = MessagePublisher::new(&node, &pepper_shared_types::safety(&ns)).expect("safety publisher");
     let arm_state = MessageSubscriber::new(&node, &pepper_shared_types::arm_state(&ns)).expect("arm state");
-    let mut hwio = Spawned::new(
-        &bin_dir().join("pepper-hwio"),
-        &["--config", &cfg.display().to_string()],
-        &repo_root(),
-    );
+    let cfg_s = cfg.display().to_string();
+    let mut hwio = if mode == Mode::Supervised {
+        Spawned::new(
+            &bin_dir().join("pepper"),
+            &["run", "--config", &cfg_s],
+            &repo_root(),
+        )
+    } else {
+        Spawned::new(
+            &bin_dir().join("pepper-hwio"),
+            &["--config", &cfg_s],
+            &repo_root(),
+        )
+    };
     let rig = match early {
         Some(rig) => rig,
         None => {
@@ -562,7 +587,7 @@ fn a_safety_stop_mid_pick_stops_the_arm_at_once_and_resume_goes_home() {
 
 #[test]
 fn hwio_started_before_the_emulators_connects_when_they_appear() {
-    let mut h = start_with("late", true);
+    let mut h = start_with("late", Mode::Late);
     let r = h.pick(FRUIT_B);
     assert_eq!(
         PickOutcome::from_u32(r.outcome),
@@ -570,6 +595,99 @@ fn hwio_started_before_the_emulators_connects_when_they_appear() {
         "{}",
         r.reason_text()
     );
+}
+
+/// The supervisor's safe state with hwio in the graph: a `kill -9` of hwio mid-pick stops the
+/// arm over the supervisor's own connection, the restarted hwio starts stopped (the last
+/// safety command), and the supervisor's Resume brings it home and back to work.
+#[test]
+fn a_killed_hwio_is_restarted_and_resumes_under_the_supervisor() {
+    let mut h = start_with("sup", Mode::Supervised);
+    let first = h
+        .hwio
+        .seen
+        .iter()
+        .find_map(|l| l.contains("started hwio (pid").then(|| started_pid(l)).flatten());
+    let hwio_pid = first.expect("the supervisor's start line for hwio");
+    let (id, pending) = h.send_pick(FRUIT_A);
+    h.wait_state("moving to P", |s| {
+        s.pick_request_id == id && s.phase == PickPhase::MoveToApproach as u32
+    });
+    let t = Instant::now();
+    while !h.rig.fr5.snapshot().moving {
+        assert!(t.elapsed() < GENEROUS, "the arm never moved");
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    let stops_before = h
+        .rig
+        .fr5
+        .commands()
+        .iter()
+        .filter(|c| c.method == "StopMotion")
+        .count();
+    let killed = Instant::now();
+    nix::sys::signal::kill(
+        nix::unistd::Pid::from_raw(hwio_pid),
+        nix::sys::signal::Signal::SIGKILL,
+    )
+    .expect("kill hwio");
+    drop(pending);
+    // The supervisor stops the arm itself while hwio is down.
+    let t = Instant::now();
+    let stop_at = loop {
+        let stop = h
+            .rig
+            .fr5
+            .commands()
+            .into_iter()
+            .filter(|c| c.method == "StopMotion")
+            .nth(stops_before);
+        if let Some(c) = stop {
+            break h.rig.fr5.started_at() + c.at;
+        }
+        assert!(t.elapsed() < GENEROUS, "no StopMotion after hwio died");
+        std::thread::sleep(Duration::from_millis(5));
+    };
+    eprintln!(
+        "kill -9 of hwio mid-pick -> StopMotion from the supervisor: {:.1} ms",
+        stop_at.saturating_duration_since(killed).as_secs_f64() * 1e3
+    );
+    let t = Instant::now();
+    while h.rig.fr5.snapshot().moving {
+        assert!(t.elapsed() < GENEROUS, "the arm did not stop");
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    h.hwio.wait_for("hwio restarted", GENEROUS, |l| {
+        l.contains("started hwio (pid") && started_pid(l) != Some(hwio_pid)
+    });
+    h.hwio.wait_for("restarted hwio ready", GENEROUS, |l| {
+        l.contains("ready for picks")
+    });
+    // The new hwio starts stopped (the supervisor's SafeStop is the safety topic's history),
+    // then the supervisor's Resume (every stage healthy again) brings it home.
+    h.hwio.wait_for("the restarted hwio stopped", GENEROUS, |l| {
+        l.contains("safety stop (command")
+    });
+    h.hwio.wait_for("home after the resume", GENEROUS, |l| {
+        l.contains("back at the initial pose")
+    });
+    h.wait_state("idle after the resume", |s| {
+        s.phase == PickPhase::Idle as u32 && s.flags & ARM_FLAG_CONNECTED != 0
+    });
+    let t = Instant::now();
+    while h.home_distance_mm() > 1.0 {
+        assert!(t.elapsed() < GENEROUS, "not home after the resume");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let r = h.pick(FRUIT_B);
+    assert_eq!(
+        PickOutcome::from_u32(r.outcome),
+        Some(PickOutcome::Success),
+        "{}",
+        r.reason_text()
+    );
+    h.hwio.signal(nix::sys::signal::Signal::SIGTERM);
+    assert!(h.hwio.wait_exit(GENEROUS).success());
 }
 
 #[test]
