@@ -486,8 +486,10 @@ impl Worker {
                 Ok(Job::Resume(generation)) => self.resume(generation),
                 Err(RecvTimeoutError::Timeout) => {}
                 Err(RecvTimeoutError::Disconnected) => {
-                    // The process is stopping: leave the arm stopped.
-                    if self.abort.load(Ordering::SeqCst) {
+                    // The process is stopping: leave the arm stopped (once is enough: a
+                    // controller that went away with the graph would make a second stop wait
+                    // out its timeouts).
+                    if self.abort.load(Ordering::SeqCst) && !self.safe_stopped {
                         let _ = self.safe_stop();
                     }
                     return;
