@@ -46,6 +46,13 @@ enum Command {
     Effector(pepper_hwio::cli::EffectorArgs),
     /// Arm bring-up: status, home, stop, reset, move X Y Z [RX RY RZ].
     Arm(pepper_hwio::cli::ArmArgs),
+    /// Track MOTChallenge detections offline (image plane), writing MOTChallenge results.
+    Track(pepper_tracking::TrackArgs),
+    /// The paper's experiments, regenerated as a report.
+    Eval {
+        #[command(subcommand)]
+        command: EvalCommand,
+    },
     /// Record the live RealSense camera into a .bag (runs `pepper-capture record`).
     Record {
         #[arg(long, default_value = DEFAULT_CONFIG_PATH)]
@@ -96,6 +103,12 @@ fn tool(result: anyhow::Result<()>) -> ExitCode {
 }
 
 #[derive(Subcommand)]
+enum EvalCommand {
+    /// Tracking: the paper's Tables 3-6 and the 3D stage on synthetic sequences.
+    Tracking(pepper_tracking::EvalTrackingArgs),
+}
+
+#[derive(Subcommand)]
 enum ConfigCommand {
     /// Validate a config file and print the effective configuration.
     Check { file: PathBuf },
@@ -127,6 +140,10 @@ fn main() -> ExitCode {
         Command::Calibrate {
             command: CalibrateCommand::Collect(args),
         } => tool(pepper_planning::hand_eye_collect::run_collect(&args).map(|_| ())),
+        Command::Track(args) => tool(pepper_tracking::run_track(&args)),
+        Command::Eval {
+            command: EvalCommand::Tracking(args),
+        } => tool(pepper_tracking::run_eval_tracking(&args)),
         Command::Record { config, out, seconds } => {
             let capture = match pepper_supervisor::child::stage_binary("capture") {
                 Ok(p) => p,

@@ -113,6 +113,8 @@ pub struct SafeState {
     healthy_since: Option<Instant>,
     resume_settle: Duration,
     hwio_supervised: bool,
+    /// The command in force (re-sent to a restarted hwio).
+    last_command: Option<SafetyCommand>,
 }
 
 /// What one poll of the safe state produced.
@@ -144,6 +146,7 @@ impl SafeState {
             healthy_since: None,
             resume_settle: Duration::from_millis(config.supervisor.resume_settle_ms),
             hwio_supervised: config.supervisor.stages.iter().any(|s| s == "hwio"),
+            last_command: None,
         })
     }
 
@@ -183,6 +186,20 @@ impl SafeState {
         };
         if let Err(e) = self.commands.publish(&cmd) {
             log::error!("safety command {kind:?} not published: {e}");
+        }
+        self.last_command = Some(cmd);
+    }
+
+    /// A stage became healthy. A restarted hwio gets the SafeStop in force again (same
+    /// sequence): it must know it is in the safe state before the Resume comes.
+    pub fn stage_healthy(&mut self, stage: StageId) {
+        if stage != StageId::Hwio || self.active.is_none() {
+            return;
+        }
+        if let Some(cmd) = &self.last_command {
+            if let Err(e) = self.commands.publish(cmd) {
+                log::warn!("safety command not re-sent: {e}");
+            }
         }
     }
 
