@@ -44,6 +44,7 @@ fn run(config: &pepper_config::Config) -> anyhow::Result<()> {
     let mut in_flight = None;
     let mut next_state = Instant::now();
     let mut outcome_counts = [0u64; 4];
+    let mut last_safety: Option<SafetyCommand> = None;
     let result = loop {
         if node.wait(Duration::ZERO).is_err() {
             log::info!("termination requested");
@@ -60,6 +61,11 @@ fn run(config: &pepper_config::Config) -> anyhow::Result<()> {
                 runtime.reject("safety command", r);
                 continue;
             }
+            // The topic's history can hand a new subscriber the same sample twice.
+            if last_safety == Some(cmd) {
+                continue;
+            }
+            last_safety = Some(cmd);
             if cmd.kind == SafetyCommandKind::SafeStop as u32 {
                 hw.safe_stop();
                 log::warn!("safety stop (command {})", cmd.sequence);
