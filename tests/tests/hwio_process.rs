@@ -676,17 +676,19 @@ fn a_killed_hwio_is_restarted_and_resumes_under_the_supervisor() {
     h.hwio.wait_for("hwio restarted", GENEROUS, |l| {
         l.contains("started hwio (pid") && started_pid(l) != Some(hwio_pid)
     });
-    h.hwio.wait_for("restarted hwio ready", GENEROUS, |l| {
-        l.contains("ready for picks")
-    });
-    // The new hwio starts stopped (the supervisor's SafeStop is the safety topic's history),
-    // then the supervisor's Resume (every stage healthy again) brings it home.
-    h.hwio.wait_for("the restarted hwio stopped", GENEROUS, |l| {
-        l.contains("safety stop (command")
-    });
-    h.hwio.wait_for("home after the resume", GENEROUS, |l| {
-        l.contains("back at the initial pose")
-    });
+    // The new hwio becomes ready and starts stopped (the supervisor's SafeStop is the safety
+    // topic's history), in either order; then the supervisor's Resume (every stage healthy
+    // again) brings it home.
+    let since = h.hwio.seen.len();
+    for needle in [
+        "ready for picks",
+        "safety stop (command",
+        "back at the initial pose",
+    ] {
+        if !h.hwio.seen[since..].iter().any(|l| l.contains(needle)) {
+            h.hwio.wait_for(needle, GENEROUS, |l| l.contains(needle));
+        }
+    }
     h.wait_state("idle after the resume", |s| {
         s.phase == PickPhase::Idle as u32 && s.flags & ARM_FLAG_CONNECTED != 0
     });
