@@ -41,6 +41,9 @@ pub struct ArmConfig {
     /// The controller (commands or state stream) or the end-effector board unreachable for
     /// this long is a lost link: hwio goes to the safe state and exits non-zero.
     pub link_loss_ms: u64,
+    /// At start, hwio waits this long for the controller's state stream and the board's
+    /// device to appear (the simulator builds its world first) before it gives up.
+    pub connect_timeout_ms: u64,
 }
 
 impl Default for ArmConfig {
@@ -68,6 +71,7 @@ impl Default for ArmConfig {
             // Above the camera's 30 fps, so every frame finds a recent pose.
             state_publish_hz: 50.0,
             link_loss_ms: 3000,
+            connect_timeout_ms: 30_000,
         }
     }
 }
@@ -122,5 +126,6 @@ impl ArmConfig {
         );
         v.range_f64("arm.state_publish_hz", self.state_publish_hz, 1.0, 500.0);
         v.range_u64("arm.link_loss_ms", self.link_loss_ms, 100, 600_000);
+        v.range_u64("arm.connect_timeout_ms", self.connect_timeout_ms, 100, 600_000);
     }
 }

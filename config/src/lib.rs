@@ -230,6 +230,8 @@ mod tests {
         let c = parse("").expect("defaults");
         assert_eq!(c.arm.state_publish_hz, 50.0);
         assert_eq!(c.arm.link_loss_ms, 3000);
+        assert_eq!(c.arm.connect_timeout_ms, 30_000);
+        assert!(parse("[arm]\nconnect_timeout_ms = 0\n").is_err());
         let e = parse("[arm]\nstate_publish_hz = 0.0\nlink_loss_ms = 5\n").expect_err("range");
         let s = e.to_string();
         assert!(
