@@ -40,6 +40,8 @@ pub struct HwioSettings {
     pub recovery_speed_percent: f64,
     /// Unreachable this long = lost link.
     pub link_loss: Duration,
+    /// At start: how long to wait for the controller and the board.
+    pub connect_timeout: Duration,
     /// Housekeeping (fault code, board heartbeat) while idle.
     pub idle_poll: Duration,
 }
@@ -59,6 +61,7 @@ impl HwioSettings {
             pick,
             recovery_speed_percent: c.arm.recovery_speed_percent,
             link_loss: Duration::from_millis(c.arm.link_loss_ms),
+            connect_timeout: Duration::from_millis(c.arm.connect_timeout_ms),
             idle_poll: Duration::from_millis(100),
         }
     }
@@ -165,7 +168,7 @@ impl Hwio {
         let (abort2, generation2, status2) = (abort.clone(), stop_generation.clone(), status.clone());
         let body = move || {
             // The device may appear a little after us (the simulator links its pty at start).
-            let link = match open_board(&s.effector, s.link_loss.max(Duration::from_secs(5))) {
+            let link = match open_board(&s.effector, s.connect_timeout) {
                 Ok(l) => l,
                 Err(e) => {
                     let _ = events_tx.send(Event::Fatal(format!(
@@ -298,7 +301,11 @@ impl Hwio {
         } else {
             pepper_shared_types::IDENTITY_TRANSFORM
         };
-        let phase = PickPhase::from_u32(st.phase.load(Ordering::SeqCst)).unwrap_or(PickPhase::SafeStop);
+        let mut phase = PickPhase::from_u32(st.phase.load(Ordering::SeqCst)).unwrap_or(PickPhase::SafeStop);
+        if phase == PickPhase::Idle && self.is_safe_stopped() {
+            // The stop is in force from the moment it arrived, before the worker reports it.
+            phase = PickPhase::SafeStop;
+        }
         ArmState {
             format_version: FORMAT_VERSION,
             flags,
@@ -508,7 +515,7 @@ impl Worker {
     /// Waits for the state stream and a first answer from both ends.
     fn connect(&mut self) -> Result<(), String> {
         let s = &self.settings.fr5;
-        let wait = self.settings.link_loss.max(Duration::from_secs(5));
+        let wait = self.settings.connect_timeout;
         if !self.arm.stream().wait_fresh(wait) {
             return Err(format!(
                 "FR5 controller {}:{}: no valid state frame within {wait:?} ({})",
