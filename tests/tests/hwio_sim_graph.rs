@@ -9,7 +9,8 @@ use pepper_hwio::pick::PickGeometry;
 use pepper_integration_tests::*;
 use pepper_shared_types::ipc::{create_named_node, init_logging, MessageSubscriber, RequestClient};
 use pepper_shared_types::{
-    ArmState, PickOutcome, PickPhase, PickRequest, PickResult, SimWorldState, FORMAT_VERSION,
+    ArmState, PickOutcome, PickPhase, PickRequest, PickResult, SimWorldState, ARM_FLAG_CONNECTED,
+    ARM_FLAG_EFFECTOR_OK, ARM_FLAG_STREAM_FRESH, FORMAT_VERSION,
 };
 use std::time::{Duration, Instant};
 
@@ -77,6 +78,21 @@ startup_timeout_ms = 60000
         l.contains("[hwio]") && l.contains("ready for picks")
     });
 
+    // Ready and not stopped (a supervisor safe stop, e.g. after a restart, lasts until its
+    // Resume).
+    let want = ARM_FLAG_CONNECTED | ARM_FLAG_STREAM_FRESH | ARM_FLAG_EFFECTOR_OK;
+    let deadline = Instant::now() + GENEROUS;
+    loop {
+        let mut ready = false;
+        while let Ok(Some(s)) = arm_state.receive() {
+            ready = s.phase == PickPhase::Idle as u32 && s.flags & want == want;
+        }
+        if ready {
+            break;
+        }
+        assert!(Instant::now() < deadline, "hwio never idle and ready");
+        let _ = arm_state.wait(Duration::from_millis(20));
+    }
     let req = PickRequest {
         format_version: FORMAT_VERSION,
         _pad: 0,
