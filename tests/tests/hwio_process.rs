@@ -186,6 +186,12 @@ time_scale = {TIME_SCALE}
     h
 }
 
+impl Drop for Harness {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self._dir);
+    }
+}
+
 impl Harness {
     fn drain_states(&mut self) {
         while let Ok(Some(s)) = self.arm_state.receive() {
