@@ -268,7 +268,10 @@ mod tests {
         let got = collect_with_arm(&mut arm, &c, 8, lo, hi).unwrap();
         assert_eq!(got.observations.len(), 8);
         assert_eq!(arm.moves.len(), 8, "nothing outside the box was sent");
-        assert!(got.outside_workspace > 0, "the box should have cut some candidates");
+        assert!(
+            got.outside_workspace > 0,
+            "the box should have cut some candidates"
+        );
         for m in &arm.moves {
             assert!((0..3).all(|k| m[k] >= lo[k] && m[k] <= hi[k]), "{m:?}");
         }
