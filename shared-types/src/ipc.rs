@@ -488,8 +488,7 @@ impl<Req: Message, Resp: Message> RequestClient<Req, Resp> {
         })
     }
 
-    /// Servers attached to the service now (a server of a killed process counts until some node
-    /// cleans up after it: see [`cleanup_dead_nodes`]).
+    /// Servers attached to the service now.
     pub fn server_count(&self) -> usize {
         self.service.dynamic_config().number_of_servers()
     }
