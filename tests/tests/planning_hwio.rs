@@ -46,119 +46,147 @@ fn track(track_id: u64, camera_mm: [f64; 3]) -> Track {
     }
 }
 
+/// The emulators, a config for hwio and planning, and tracking's part (a publisher thread).
+struct Setup {
+    rig: EmulatorRig,
+    junctions: Vec<Junction>,
+    config: std::path::PathBuf,
+    db: std::path::PathBuf,
+    stop: Arc<AtomicBool>,
+    publisher: std::thread::JoinHandle<()>,
+}
+
+impl Setup {
+    fn start(test: &str) -> Self {
+        let ns = unique_namespace(test);
+        let dir = std::env::temp_dir().join(format!("pepper-test-{}-{test}-run", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).expect("dir");
+        let db = dir.join("harvest.sqlite");
+        let device = dir.join("effector");
+        let time_scale = 8.0;
+
+        // Three junctions in front of the camera at different depths (camera Z 310, 360, 420 mm).
+        let junctions = vec![
+            Junction {
+                fruit_id: 1,
+                position_base_mm: [150.0, 700.0, 420.0],
+                occlusion: 0,
+                harvested: false,
+            },
+            Junction {
+                fruit_id: 2,
+                position_base_mm: [300.0, 650.0, 330.0],
+                occlusion: 0,
+                harvested: false,
+            },
+            Junction {
+                fruit_id: 3,
+                position_base_mm: [220.0, 760.0, 380.0],
+                occlusion: 0,
+                harvested: false,
+            },
+        ];
+        let mut rig_cfg = pepper_config::Config::default();
+        rig_cfg.arm.controller_host = "127.0.0.1".into();
+        rig_cfg.arm.rpc_port = 0;
+        rig_cfg.arm.state_port = 0;
+        rig_cfg.sim.time_scale = time_scale;
+        rig_cfg.effector.device = device.to_string_lossy().into_owned();
+        // No pushes or damage: every well-aimed close harvests, so the outcome is deterministic.
+        let physics = HarvestPhysicsConfig {
+            basket_center_mm: rig_cfg.arm.basket_center_mm,
+            push_probability: [0.0; 4],
+            damage_probability: [0.0; 4],
+            ..Default::default()
+        };
+        let rig = EmulatorRig::start_with(&rig_cfg, Box::new(InMemoryField::new(junctions.clone())), physics)
+            .expect("emulators");
+        let toml = format!(
+            "[ipc]\nnamespace = \"{ns}\"\n\n[arm]\ncontroller_host = \"127.0.0.1\"\nrpc_port = {}\nstate_port = {}\n\n\
+             [effector]\ndevice = \"{}\"\n\n[sim]\ntime_scale = {time_scale}\n\n\
+             [planning]\nharvest_log_path = \"{}\"\npick_result_timeout_ms = 600000\n\n[supervisor]\nstages = [\"sim\", \"hwio\", \"planning\"]\n",
+            rig.fr5.rpc_addr().port(),
+            rig.fr5.state_addr().port(),
+            device.display(),
+            db.display()
+        );
+        let config = write_config(test, &toml);
+        let cfg = pepper_config::load(&config).expect("valid config");
+
+        // Tracking's part: the unharvested junctions as stable tracks, 30 times a second.
+        let stop = Arc::new(AtomicBool::new(false));
+        let publisher = {
+            let (stop, physics, ns, cfg) = (stop.clone(), rig.physics.clone(), ns.clone(), cfg.clone());
+            std::thread::spawn(move || {
+                ipc::init_logging();
+                let node = create_named_node("planhwiotracks").expect("node");
+                let tracks = MessagePublisher::<TrackList>::new(&node, &tracks(&ns)).expect("tracks");
+                let mut sequence = 0;
+                while !stop.load(Ordering::Relaxed) {
+                    sequence += 1;
+                    let now = monotonic_ns();
+                    let mut list = TrackList {
+                        frame_sequence: sequence,
+                        frame_capture_time_ns: now,
+                        published_time_ns: now,
+                        frame_flags: FRAME_FLAG_DEPTH_ALIGNED,
+                        ..Default::default()
+                    };
+                    let left: Vec<Junction> = {
+                        let p: std::sync::MutexGuard<'_, HarvestPhysics> = physics.lock().expect("physics");
+                        p.field()
+                            .junctions()
+                            .into_iter()
+                            .filter(|j| !j.harvested)
+                            .collect()
+                    };
+                    for j in left {
+                        list.push(track(
+                            (1 << 32) | j.fruit_id,
+                            camera_of(&cfg, &j.position_base_mm),
+                        ));
+                    }
+                    tracks.publish(&list).expect("publish");
+                    std::thread::sleep(Duration::from_millis(33));
+                }
+            })
+        };
+        Setup {
+            rig,
+            junctions,
+            config,
+            db,
+            stop,
+            publisher,
+        }
+    }
+
+    fn spawn(&self, binary: &str, ready: &str) -> Spawned {
+        let mut p = Spawned::new(
+            &bin_dir().join(binary),
+            &["--config", self.config.to_str().expect("utf-8")],
+            &repo_root(),
+        );
+        p.wait_for(ready, GENEROUS, |l| l.contains(ready));
+        p
+    }
+
+    fn finish(self) {
+        self.stop.store(true, Ordering::Relaxed);
+        self.publisher.join().expect("publisher");
+    }
+}
+
 #[test]
 fn planning_and_hwio_pick_every_fruit_depth_first_on_the_emulators() {
-    let ns = unique_namespace("planhwio");
-    let dir = std::env::temp_dir().join(format!("pepper-test-{}-planhwio-run", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).expect("dir");
-    let db = dir.join("harvest.sqlite");
-    let device = dir.join("effector");
-    let time_scale = 8.0;
-
-    // Three junctions in front of the camera at different depths (camera Z 310, 360, 420 mm).
-    let junctions = vec![
-        Junction {
-            fruit_id: 1,
-            position_base_mm: [150.0, 700.0, 420.0],
-            occlusion: 0,
-            harvested: false,
-        },
-        Junction {
-            fruit_id: 2,
-            position_base_mm: [300.0, 650.0, 330.0],
-            occlusion: 0,
-            harvested: false,
-        },
-        Junction {
-            fruit_id: 3,
-            position_base_mm: [220.0, 760.0, 380.0],
-            occlusion: 0,
-            harvested: false,
-        },
-    ];
-    let mut rig_cfg = pepper_config::Config::default();
-    rig_cfg.arm.controller_host = "127.0.0.1".into();
-    rig_cfg.arm.rpc_port = 0;
-    rig_cfg.arm.state_port = 0;
-    rig_cfg.sim.time_scale = time_scale;
-    rig_cfg.effector.device = device.to_string_lossy().into_owned();
-    // No pushes or damage: every well-aimed close harvests, so the outcome is deterministic.
-    let physics = HarvestPhysicsConfig {
-        basket_center_mm: rig_cfg.arm.basket_center_mm,
-        push_probability: [0.0; 4],
-        damage_probability: [0.0; 4],
-        ..Default::default()
-    };
-    let rig = EmulatorRig::start_with(&rig_cfg, Box::new(InMemoryField::new(junctions.clone())), physics)
-        .expect("emulators");
-    let toml = format!(
-        "[ipc]\nnamespace = \"{ns}\"\n\n[arm]\ncontroller_host = \"127.0.0.1\"\nrpc_port = {}\nstate_port = {}\n\n\
-         [effector]\ndevice = \"{}\"\n\n[sim]\ntime_scale = {time_scale}\n\n\
-         [planning]\nharvest_log_path = \"{}\"\n\n[supervisor]\nstages = [\"sim\", \"hwio\", \"planning\"]\n",
-        rig.fr5.rpc_addr().port(),
-        rig.fr5.state_addr().port(),
-        device.display(),
-        db.display()
-    );
-    let config = write_config("planhwio", &toml);
-    let cfg = pepper_config::load(&config).expect("valid config");
-
-    // Tracking's part: the unharvested junctions as stable tracks, 30 times a second.
-    let stop = Arc::new(AtomicBool::new(false));
-    let publisher = {
-        let (stop, physics, ns, cfg) = (stop.clone(), rig.physics.clone(), ns.clone(), cfg.clone());
-        std::thread::spawn(move || {
-            ipc::init_logging();
-            let node = create_named_node("planhwiotracks").expect("node");
-            let tracks = MessagePublisher::<TrackList>::new(&node, &tracks(&ns)).expect("tracks");
-            let mut sequence = 0;
-            while !stop.load(Ordering::Relaxed) {
-                sequence += 1;
-                let now = monotonic_ns();
-                let mut list = TrackList {
-                    frame_sequence: sequence,
-                    frame_capture_time_ns: now,
-                    published_time_ns: now,
-                    frame_flags: FRAME_FLAG_DEPTH_ALIGNED,
-                    ..Default::default()
-                };
-                let left: Vec<Junction> = {
-                    let p: std::sync::MutexGuard<'_, HarvestPhysics> = physics.lock().expect("physics");
-                    p.field()
-                        .junctions()
-                        .into_iter()
-                        .filter(|j| !j.harvested)
-                        .collect()
-                };
-                for j in left {
-                    list.push(track(
-                        (1 << 32) | j.fruit_id,
-                        camera_of(&cfg, &j.position_base_mm),
-                    ));
-                }
-                tracks.publish(&list).expect("publish");
-                std::thread::sleep(Duration::from_millis(33));
-            }
-        })
-    };
-
-    let mut hwio = Spawned::new(
-        &bin_dir().join("pepper-hwio"),
-        &["--config", config.to_str().expect("utf-8")],
-        &repo_root(),
-    );
-    hwio.wait_for("hwio ready", GENEROUS, |l| l.contains("ready for picks"));
-    let mut planning = Spawned::new(
-        &bin_dir().join("pepper-planning"),
-        &["--config", config.to_str().expect("utf-8")],
-        &repo_root(),
-    );
-    planning.wait_for("the harvest log opened", GENEROUS, |l| l.contains("new run 1"));
-
+    let setup = Setup::start("planhwio");
+    let (rig, junctions, db) = (&setup.rig, &setup.junctions, &setup.db);
+    let mut hwio = setup.spawn("pepper-hwio", "ready for picks");
+    let mut planning = setup.spawn("pepper-planning", "new run 1");
     let deadline = Instant::now() + GENEROUS * 2;
     let completed = loop {
-        let done = HarvestLog::open_read_only(&db)
+        let done = HarvestLog::open_read_only(db)
             .and_then(|l| l.latest_run())
             .is_ok_and(|r| r.end_reason.as_deref() == Some("complete"));
         if done || Instant::now() > deadline {
@@ -170,7 +198,7 @@ fn planning_and_hwio_pick_every_fruit_depth_first_on_the_emulators() {
     hwio.drain(Duration::from_millis(200));
     assert!(completed, "the run did not complete");
 
-    let log = HarvestLog::open_read_only(&db).expect("log");
+    let log = HarvestLog::open_read_only(db).expect("log");
     let run = log.latest_run().expect("run");
     let attempts = log.attempts(run.run_id).expect("attempts");
     let picked: Vec<u64> = attempts.iter().map(|a| a.track_id & 0xffff_ffff).collect();
@@ -205,6 +233,46 @@ fn planning_and_hwio_pick_every_fruit_depth_first_on_the_emulators() {
     assert!(planning.wait_exit(GENEROUS).success());
     hwio.signal(Signal::SIGTERM);
     assert!(hwio.wait_exit(GENEROUS).success());
-    stop.store(true, Ordering::Relaxed);
-    publisher.join().expect("publisher");
+    setup.finish();
+}
+
+#[test]
+fn a_sigkilled_hwio_ends_the_pick_in_flight_as_aborted_without_waiting_for_the_timeout() {
+    let setup = Setup::start("planhwiokill");
+    let mut hwio = setup.spawn("pepper-hwio", "ready for picks");
+    let mut planning = setup.spawn("pepper-planning", "new run 1");
+    let line = planning.wait_for("a pick request", GENEROUS, |l| l.contains("pick request"));
+    hwio.signal(Signal::SIGKILL);
+    let killed = Instant::now();
+    hwio.wait_exit(GENEROUS);
+    // "[INFO ] pick request 0x...: track ..."
+    let id = line
+        .split("pick request ")
+        .nth(1)
+        .and_then(|r| r.split(':').next())
+        .expect("request id")
+        .to_string();
+    // The result timeout is 600 s in this config: the client sees the dead server by itself
+    // (iceoryx2 checks the peer's liveness), about 0.3 s after the SIGKILL here.
+    planning.wait_for("the lost pick", GENEROUS, |l| {
+        l.contains(&format!("pick {id} ")) && l.contains("aborted (hwio pick server went away")
+    });
+    eprintln!("pick ended {:?} after the SIGKILL", killed.elapsed());
+    assert!(
+        killed.elapsed() < Duration::from_secs(60),
+        "took {:?}",
+        killed.elapsed()
+    );
+    planning.wait_for("the missing server", GENEROUS, |l| {
+        l.contains("no hwio pick server")
+    });
+    let log = HarvestLog::open_read_only(&setup.db).expect("log");
+    let attempts = log
+        .attempts(log.latest_run().expect("run").run_id)
+        .expect("attempts");
+    assert_eq!(attempts.len(), 1);
+    assert_eq!(attempts[0].outcome.as_deref(), Some("aborted"));
+    planning.signal(Signal::SIGTERM);
+    assert!(planning.wait_exit(GENEROUS).success());
+    setup.finish();
 }
