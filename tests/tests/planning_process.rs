@@ -384,6 +384,21 @@ fn picks_depth_first_one_at_a_time_and_survives_sigkill() {
         0o600,
         "the harvest log is owner-only"
     );
+    for side in ["harvest.sqlite-wal", "harvest.sqlite-shm"] {
+        let p = db.with_file_name(side);
+        if let Ok(m) = std::fs::metadata(&p) {
+            assert_eq!(m.permissions().mode() & 0o777, 0o600, "{}", p.display());
+        }
+    }
+    let dir_mode = std::fs::metadata(db.parent().expect("dir"))
+        .expect("dir")
+        .permissions()
+        .mode();
+    assert_eq!(
+        dir_mode & 0o777,
+        0o700,
+        "the log's directory, created by planning, is owner-only"
+    );
     let read = HarvestLog::open_read_only(&db).expect("log");
     assert_eq!(read.integrity_check().expect("check"), "ok");
 
