@@ -6,13 +6,21 @@ use anyhow::Context as _;
 use pepper_config::{TrackingConfig, TrackingPreset};
 use std::path::{Path, PathBuf};
 
-/// Track MOTChallenge detections and write MOTChallenge results (image plane only).
+/// Track MOTChallenge detections and write MOTChallenge results (image plane only), or, with
+/// `--sequence`, run the full 3D path on a sequence directory and write per-frame tracks with
+/// raw and smoothed picking points as CSV.
 #[derive(Debug, Clone, clap::Args)]
+#[command(group(clap::ArgGroup::new("input").required(true).multiple(true).args(["det", "sequence"])))]
 pub struct TrackArgs {
     /// Detections in the MOTChallenge det format (frame,-1,x,y,w,h,conf,...; 1-based frames).
+    /// With --sequence: instead of DIR/det/det.txt (or else DIR/gt/gt.txt).
     #[arg(long, value_name = "FILE")]
-    pub det: PathBuf,
-    /// Where to write the results (frame,id,x,y,w,h,conf,-1,-1,-1).
+    pub det: Option<PathBuf>,
+    /// A sequence directory (intrinsics.json, depth/NNNNNN.png, det/det.txt or gt/gt.txt), as
+    /// `pepper sim sequence` writes it.
+    #[arg(long, value_name = "DIR")]
+    pub sequence: Option<PathBuf>,
+    /// Where to write the results (frame,id,x,y,w,h,conf,-1,-1,-1; CSV with --sequence).
     #[arg(long, value_name = "FILE")]
     pub out: PathBuf,
     /// Associate by IoU alone (the paper's baseline).
@@ -51,9 +59,33 @@ pub fn run_track(args: &TrackArgs) -> anyhow::Result<()> {
     if let Some(m) = args.min_confidence {
         anyhow::ensure!(m.is_finite(), "--min-confidence must be a finite number; got {m}");
     }
-    let rows = read_mot(&args.det)?;
+    if let Some(dir) = &args.sequence {
+        anyhow::ensure!(
+            args.min_confidence.is_none(),
+            "--min-confidence applies to --det alone"
+        );
+        let (csv, s) = crate::sequence::track_sequence(dir, args.det.as_deref(), &cfg)
+            .with_context(|| format!("tracking sequence {}", dir.display()))?;
+        write_file(&args.out, &csv)?;
+        eprintln!(
+            "tracked {} frames of {} ({} without depth): {} tracks, {} rows -> {} (preset {}{})",
+            s.frames,
+            dir.display(),
+            s.frames_without_depth,
+            s.tracks_born,
+            s.rows,
+            args.out.display(),
+            cfg.preset,
+            if cfg.iou_only { ", IoU only" } else { "" },
+        );
+        return Ok(());
+    }
+    let Some(det) = &args.det else {
+        anyhow::bail!("give --det FILE or --sequence DIR");
+    };
+    let rows = read_mot(det)?;
     let (out, summary) = track_mot_rows(&rows, &cfg, args.min_confidence)
-        .with_context(|| format!("tracking {}", args.det.display()))?;
+        .with_context(|| format!("tracking {}", det.display()))?;
     write_file(&args.out, &format_results(&out))?;
     eprintln!(
         "tracked {} frames, {} detections ({} below --min-confidence, {} malformed): {} tracks, {} result rows -> {} (preset {}{})",
@@ -108,6 +140,8 @@ mod tests {
         ])
         .is_err());
         assert!(Cli::try_parse_from(["t", "--out", "r"]).is_err());
+        let c = Cli::try_parse_from(["t", "--sequence", "dir", "--out", "r.csv"]).expect("parses");
+        assert_eq!(c.track.sequence, Some(PathBuf::from("dir")));
     }
 
     #[test]
@@ -120,7 +154,8 @@ mod tests {
         }
         std::fs::write(&det, text).expect("write");
         let args = TrackArgs {
-            det: det.clone(),
+            det: Some(det.clone()),
+            sequence: None,
             out: out.clone(),
             iou_only: false,
             config: None,

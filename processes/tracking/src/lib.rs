@@ -23,6 +23,7 @@ pub mod mot;
 pub mod offline;
 pub mod point;
 pub mod report;
+pub mod sequence;
 pub mod stage;
 pub mod synth;
 pub mod synth3d;
