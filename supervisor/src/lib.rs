@@ -1,6 +1,7 @@
 //! The supervisor: starts the process graph, watches every stage, restarts the ones that die
 //! or stop beating, and stops everything cleanly.
 
+pub mod chaos;
 pub mod child;
 pub mod observe;
 pub mod safety;

@@ -51,6 +51,27 @@ enum Command {
         #[arg(long, default_value_t = 10.0)]
         seconds: f64,
     },
+    /// Fault test: kill stages at random moments (seeded) and print restart and arm-stop times,
+    /// duplicate picks and lost harvest records.
+    Chaos {
+        #[arg(long, default_value = DEFAULT_CONFIG_PATH)]
+        config: PathBuf,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// How many blows (SIGKILLs, one SIGSTOP, the sim world when it is in the graph).
+        #[arg(long, default_value_t = 10)]
+        kills: u32,
+        /// Quiet time between recovering from one blow and the next: min and max, ms.
+        #[arg(long, default_value_t = 500)]
+        min_gap_ms: u64,
+        #[arg(long, default_value_t = 3000)]
+        max_gap_ms: u64,
+        /// How long a stage may take to be healthy again, s.
+        #[arg(long, default_value_t = 60)]
+        recover_timeout_s: u64,
+        #[arg(long)]
+        json: bool,
+    },
     /// Configuration tools.
     Config {
         #[command(subcommand)]
@@ -141,6 +162,48 @@ fn main() -> ExitCode {
             };
             match pepper_supervisor::observe::top(&cfg, json) {
                 Ok(()) => ExitCode::SUCCESS,
+                Err(e) => {
+                    eprintln!("{e:#}");
+                    ExitCode::FAILURE
+                }
+            }
+        }
+        Command::Chaos {
+            config,
+            seed,
+            kills,
+            min_gap_ms,
+            max_gap_ms,
+            recover_timeout_s,
+            json,
+        } => {
+            let Some(cfg) = load_config(&config) else {
+                return ExitCode::from(2);
+            };
+            let opts = pepper_supervisor::chaos::ChaosOptions {
+                config_path: config,
+                seed,
+                kills,
+                min_gap: Duration::from_millis(min_gap_ms.min(max_gap_ms)),
+                max_gap: Duration::from_millis(max_gap_ms),
+                recover_timeout: Duration::from_secs(recover_timeout_s.max(1)),
+            };
+            match pepper_supervisor::chaos::run_chaos(&cfg, &opts) {
+                Ok(report) => {
+                    if json {
+                        println!("{}", report.json());
+                    } else {
+                        report.print();
+                    }
+                    let bad = report.not_recovered() > 0
+                        || report.duplicate_picks.unwrap_or(0) > 0
+                        || report.lost_records.unwrap_or(0) > 0;
+                    if bad {
+                        ExitCode::FAILURE
+                    } else {
+                        ExitCode::SUCCESS
+                    }
+                }
                 Err(e) => {
                     eprintln!("{e:#}");
                     ExitCode::FAILURE

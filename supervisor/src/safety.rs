@@ -33,14 +33,27 @@ pub fn is_motion_critical(stage: StageId) -> bool {
 
 /// Whether hwio's latest arm state says a pick is under way.
 pub fn pick_in_progress(arm: &ArmState) -> bool {
+    use PickPhase::*;
     arm.flags & ARM_FLAG_PICK_IN_PROGRESS != 0
         || arm.pick_request_id != 0
-        || PickPhase::from_u32(arm.phase).is_some_and(|p| p != PickPhase::Idle)
+        || PickPhase::from_u32(arm.phase).is_some_and(|p| {
+            matches!(
+                p,
+                MoveToApproach | Opening | Advance | CutAndGrip | Retreat | MoveToUnload | Release
+            )
+        })
 }
 
-/// The rule: does this failure put the arm into the safe state?
-pub fn needs_safe_stop(stage: StageId, kind: FailureKind, pick_in_progress: bool) -> bool {
-    is_motion_critical(stage) || kind == FailureKind::Hung || pick_in_progress
+/// A pick, or the arm doing anything but waiting at home (returning home after a stop,
+/// standing in the safe stop): a failure now also stops it.
+pub fn arm_busy(arm: &ArmState) -> bool {
+    pick_in_progress(arm) || PickPhase::from_u32(arm.phase) != Some(PickPhase::Idle)
+}
+
+/// The rule: does this failure put the arm into the safe state? (`arm_busy`: a pick in
+/// progress, or the arm anywhere but idle at home.)
+pub fn needs_safe_stop(stage: StageId, kind: FailureKind, arm_busy: bool) -> bool {
+    is_motion_critical(stage) || kind == FailureKind::Hung || arm_busy
 }
 
 /// Which way a stop went out.
@@ -161,10 +174,12 @@ impl SafeState {
 
     /// Whether the newest arm state says a pick is under way.
     pub fn pick_in_progress(&self) -> bool {
-        match &self.latest_arm {
-            Some((a, _)) => pick_in_progress(a),
-            None => false,
-        }
+        self.latest_arm.as_ref().is_some_and(|(a, _)| pick_in_progress(a))
+    }
+
+    /// Whether the newest arm state says the arm is not simply waiting at home.
+    pub fn arm_busy(&self) -> bool {
+        self.latest_arm.as_ref().is_some_and(|(a, _)| arm_busy(a))
     }
 
     pub fn is_stopped(&self) -> bool {
@@ -323,7 +338,13 @@ mod tests {
             0,
             ARM_FLAG_PICK_IN_PROGRESS
         )));
-        assert!(pick_in_progress(&arm(PickPhase::ReturnHome, 0, 0)));
+        assert!(
+            !pick_in_progress(&arm(PickPhase::ReturnHome, 0, 0)),
+            "recovery is no pick"
+        );
+        assert!(arm_busy(&arm(PickPhase::ReturnHome, 0, 0)));
+        assert!(arm_busy(&arm(PickPhase::SafeStop, 0, 0)));
+        assert!(!arm_busy(&arm(PickPhase::Idle, 0, 0)));
     }
 
     #[test]

@@ -305,11 +305,16 @@ pub fn run(config: &Config, opts: &RunOptions) -> Result<RunSummary, SupervisorE
         // The stop goes out before any cleanup or restart bookkeeping.
         if !failures.is_empty() {
             let picking = safety.pick_in_progress();
+            let busy = safety.arm_busy();
             let reasons: Vec<String> = failures
                 .iter()
-                .filter(|f| needs_safe_stop(f.stage, f.kind, picking))
+                .filter(|f| needs_safe_stop(f.stage, f.kind, busy))
                 .map(|f| {
-                    let mid = if picking { " during a pick" } else { "" };
+                    let mid = match (picking, busy) {
+                        (true, _) => " during a pick",
+                        (false, true) => " while the arm was busy",
+                        _ => "",
+                    };
                     format!("{} {}{mid}", f.stage.name(), f.reason)
                 })
                 .collect();
@@ -488,10 +493,11 @@ fn check_slot(
             beat_now = true;
         }
     }
+    let confirmed_silent = missed_deadline && !beat_now && !beat_within(slot, now, deadline);
     let child = slot.child.as_mut()?;
     let (kind, reason) = if let Some(status) = child.try_wait() {
         (FailureKind::Died, describe_exit(status))
-    } else if slot.healthy && missed_deadline && !beat_now {
+    } else if slot.healthy && confirmed_silent {
         (
             FailureKind::Hung,
             format!("no heartbeat for {} ms (hung)", deadline.as_millis()),
@@ -534,6 +540,22 @@ fn check_slot(
         kind,
         reason,
     })
+}
+
+/// Whether a heartbeat message came within `deadline`. The WaitSet's deadline wakes the loop;
+/// this confirms it (a notification lost on the event path must not kill a beating stage).
+fn beat_within(slot: &Slot, now: Instant, deadline: Duration) -> bool {
+    let recent = slot.last_beat.is_some_and(|t| now.duration_since(t) <= deadline);
+    if recent {
+        log::warn!(
+            "{}: heartbeat event deadline missed but a heartbeat message came {} ms ago",
+            slot.name,
+            slot.last_beat
+                .map(|t| now.duration_since(t).as_millis())
+                .unwrap_or(0)
+        );
+    }
+    recent
 }
 
 /// Frees the dead process's iceoryx2 resources and schedules the restart (or escalates).

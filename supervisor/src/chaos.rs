@@ -1,0 +1,606 @@
+//! `pepper chaos`: runs the process graph of a config under the supervisor (in this process) and
+//! kills its stages at random moments chosen from a seed: SIGKILL, including in the middle of a
+//! pick, one SIGSTOP (a hang), and the simulated world when it is in the graph. It measures how
+//! long each stage takes to be healthy again and how long the arm takes to be stopped, and
+//! checks the harvest log for duplicate picks and lost records.
+//!
+//! Time to arm stop: from the kill to the controller acknowledging the supervisor's own
+//! StopMotion (hwio down), or to hwio reporting the safe-stop phase in its arm state (hwio up;
+//! hwio sends StopMotion before it reports the phase).
+
+use crate::safety::{SafetyEvent, StopPath};
+use crate::supervise::{run, RunEvent, RunOptions, RunSummary, SupervisorError};
+use anyhow::{anyhow, Context};
+use nix::sys::signal::{kill, Signal};
+use nix::unistd::Pid;
+use pepper_config::Config;
+use pepper_shared_types::ipc::{create_named_node, MessageSubscriber};
+use pepper_shared_types::time::monotonic_ns;
+use pepper_shared_types::{ArmState, PickPhase, StageId};
+use std::collections::{BTreeMap, HashMap};
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::{channel, Receiver, RecvTimeoutError};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+/// Options of one chaos run.
+#[derive(Debug, Clone)]
+pub struct ChaosOptions {
+    pub config_path: PathBuf,
+    pub seed: u64,
+    pub kills: u32,
+    /// Quiet time between recovering from one kill and the next, drawn uniformly.
+    pub min_gap: Duration,
+    pub max_gap: Duration,
+    /// How long a killed stage may take to be healthy again (and the arm to resume).
+    pub recover_timeout: Duration,
+}
+
+/// How one stage was hurt.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Blow {
+    Kill,
+    Stop,
+}
+
+/// One round.
+#[derive(Debug, Clone)]
+pub struct Round {
+    pub stage: StageId,
+    pub blow: Blow,
+    pub mid_pick: bool,
+    /// Kill to healthy again; `None`: not back within the timeout.
+    pub restart: Option<Duration>,
+    /// Kill to arm stopped, and how; `None` when no stop was issued (or none was seen).
+    pub arm_stop: Option<(Duration, StopPath)>,
+    pub stop_issued: bool,
+}
+
+/// The figures.
+#[derive(Debug, Clone, Default)]
+pub struct ChaosReport {
+    pub seed: u64,
+    pub rounds: Vec<Round>,
+    pub restarts: u32,
+    pub safe_stops: u32,
+    /// Attempts on a fruit that an earlier attempt of the same run had already harvested.
+    pub duplicate_picks: Option<u64>,
+    /// Committed attempt records that later vanished or changed, plus attempts left open.
+    pub lost_records: Option<u64>,
+    pub log_integrity: Option<String>,
+    pub attempts_seen: u64,
+    pub stages: Vec<String>,
+}
+
+/// splitmix64: a seeded, dependency-free generator (the same seed gives the same chaos).
+struct Rng(u64);
+
+impl Rng {
+    fn next(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+        z ^ (z >> 31)
+    }
+    fn below(&mut self, n: u64) -> u64 {
+        if n == 0 {
+            0
+        } else {
+            self.next() % n
+        }
+    }
+    fn between(&mut self, a: Duration, b: Duration) -> Duration {
+        let (a, b) = (a.as_millis() as u64, b.as_millis() as u64);
+        Duration::from_millis(a + self.below(b.saturating_sub(a) + 1))
+    }
+}
+
+/// What the driver knows of the graph, from the supervisor's events and hwio's arm state.
+struct Watch {
+    events: Receiver<RunEvent>,
+    pids: HashMap<StageId, u32>,
+    healthy: HashMap<StageId, bool>,
+    log: Vec<RunEvent>,
+    arm: Option<MessageSubscriber<ArmState>>,
+    latest_arm: Option<ArmState>,
+    /// (monotonic ns, phase) of every arm state seen.
+    arm_history: Vec<(u64, u32)>,
+    ended: bool,
+}
+
+impl Watch {
+    fn pump(&mut self, wait: Duration) {
+        let deadline = Instant::now() + wait;
+        loop {
+            let left = deadline.saturating_duration_since(Instant::now());
+            match self.events.recv_timeout(left.min(Duration::from_millis(5))) {
+                Ok(ev) => {
+                    match &ev {
+                        RunEvent::Started { stage, pid, .. } => {
+                            self.pids.insert(*stage, *pid);
+                            self.healthy.insert(*stage, false);
+                        }
+                        RunEvent::Healthy { stage, .. } => {
+                            self.healthy.insert(*stage, true);
+                        }
+                        RunEvent::Failed { stage, .. } => {
+                            self.healthy.insert(*stage, false);
+                        }
+                        RunEvent::Safety(_) => {}
+                    }
+                    self.log.push(ev);
+                }
+                Err(RecvTimeoutError::Timeout) => {}
+                Err(RecvTimeoutError::Disconnected) => {
+                    self.ended = true;
+                    return;
+                }
+            }
+            if let Some(sub) = &self.arm {
+                while let Ok(Some(a)) = sub.receive() {
+                    if a.validate().is_ok() {
+                        self.arm_history.push((a.time_ns, a.phase));
+                        self.latest_arm = Some(a);
+                    }
+                }
+            }
+            if Instant::now() >= deadline {
+                return;
+            }
+        }
+    }
+
+    fn all_healthy(&self, stages: &[StageId]) -> bool {
+        stages
+            .iter()
+            .all(|s| self.healthy.get(s).copied().unwrap_or(false))
+    }
+
+    fn picking(&self) -> bool {
+        self.latest_arm
+            .as_ref()
+            .is_some_and(crate::safety::pick_in_progress)
+    }
+
+    /// Waits until `pred` holds (pumping events), up to `timeout`.
+    fn until(&mut self, timeout: Duration, mut pred: impl FnMut(&Watch) -> bool) -> bool {
+        let deadline = Instant::now() + timeout;
+        while Instant::now() < deadline {
+            if pred(self) {
+                return true;
+            }
+            if self.ended {
+                return false;
+            }
+            self.pump(Duration::from_millis(20));
+        }
+        pred(self)
+    }
+}
+
+/// Runs the chaos and returns its figures. The graph is stopped at the end.
+pub fn run_chaos(config: &Config, opts: &ChaosOptions) -> anyhow::Result<ChaosReport> {
+    let stages: Vec<StageId> = config
+        .supervisor
+        .stages
+        .iter()
+        .filter_map(|s| StageId::from_name(s))
+        .collect();
+    if stages.is_empty() {
+        return Err(anyhow!("the config names no stages"));
+    }
+    let (tx, rx) = channel();
+    let stop = Arc::new(AtomicBool::new(false));
+    let run_opts = RunOptions {
+        config_path: opts.config_path.clone(),
+        duration: None,
+        stop: Some(stop.clone()),
+        events: Some(tx),
+    };
+    let cfg = config.clone();
+    let supervisor = std::thread::Builder::new()
+        .name("supervisor".into())
+        .spawn(move || run(&cfg, &run_opts))
+        .context("starting the supervisor thread")?;
+    let node = create_named_node("pepper-chaos")?;
+    let arm = if stages.contains(&StageId::Hwio) {
+        Some(MessageSubscriber::<ArmState>::new(
+            &node,
+            &pepper_shared_types::arm_state(&config.ipc.namespace),
+        )?)
+    } else {
+        None
+    };
+    let mut watch = Watch {
+        events: rx,
+        pids: HashMap::new(),
+        healthy: HashMap::new(),
+        log: Vec::new(),
+        arm,
+        latest_arm: None,
+        arm_history: Vec::new(),
+        ended: false,
+    };
+    let mut report = ChaosReport {
+        seed: opts.seed,
+        stages: config.supervisor.stages.clone(),
+        ..Default::default()
+    };
+    let outcome = drive(config, opts, &stages, &mut watch, &mut report);
+    stop.store(true, Ordering::Relaxed);
+    // Drain so the supervisor never blocks on a full channel while it shuts down.
+    while !watch.ended {
+        watch.pump(Duration::from_millis(50));
+    }
+    let summary: Result<RunSummary, SupervisorError> = supervisor
+        .join()
+        .map_err(|_| anyhow!("the supervisor thread panicked"))?;
+    outcome?;
+    let summary = summary?;
+    report.restarts = summary.restarts.iter().map(|(_, n)| n).sum();
+    report.safe_stops = summary.safe_stops;
+    Ok(report)
+}
+
+fn drive(
+    config: &Config,
+    opts: &ChaosOptions,
+    stages: &[StageId],
+    watch: &mut Watch,
+    report: &mut ChaosReport,
+) -> anyhow::Result<()> {
+    let mut rng = Rng(opts.seed);
+    let has_hwio = stages.contains(&StageId::Hwio);
+    let has_sim = stages.contains(&StageId::Sim);
+    log::info!(
+        "chaos: seed {}, {} blows on {:?}",
+        opts.seed,
+        opts.kills,
+        config.supervisor.stages
+    );
+    if !watch.until(opts.recover_timeout, |w| w.all_healthy(stages)) {
+        return Err(anyhow!("the graph never became healthy"));
+    }
+    let mut log_snapshot = LogSnapshot::default();
+    let sigstop_round = opts.kills / 2;
+    let sim_round = if has_sim { Some(opts.kills / 3) } else { None };
+    let mut picks_happen = true;
+    let hangable: Vec<StageId> = stages.iter().copied().filter(|s| *s != StageId::Sim).collect();
+    for round in 0..opts.kills {
+        let gap = rng.between(opts.min_gap, opts.max_gap);
+        watch.pump(gap);
+        // Half the kills wait for a pick in progress (when there is an arm to pick with; a graph
+        // that never picked in 20 s is not waited for again).
+        let want_pick = has_hwio && rng.below(2) == 0;
+        if want_pick && picks_happen && !watch.until(Duration::from_secs(20), |w| w.picking()) {
+            log::info!("chaos: no pick started within 20 s; not waiting for picks any more");
+            picks_happen = false;
+        }
+        let (stage, blow) = if Some(round) == sim_round {
+            (StageId::Sim, Blow::Kill)
+        } else if round == sigstop_round && !hangable.is_empty() {
+            (hangable[rng.below(hangable.len() as u64) as usize], Blow::Stop)
+        } else {
+            (stages[rng.below(stages.len() as u64) as usize], Blow::Kill)
+        };
+        let Some(&pid) = watch.pids.get(&stage) else {
+            return Err(anyhow!("no pid known for {}", stage.name()));
+        };
+        let mid_pick = watch.picking();
+        let log_index = watch.log.len();
+        let kill_at = Instant::now();
+        let kill_ns = monotonic_ns();
+        let sig = match blow {
+            Blow::Kill => Signal::SIGKILL,
+            Blow::Stop => Signal::SIGSTOP,
+        };
+        kill(Pid::from_raw(pid as i32), sig).with_context(|| format!("{sig:?} to {}", stage.name()))?;
+        log::info!(
+            "chaos round {}: {sig:?} to {} (pid {pid}){}",
+            round + 1,
+            stage.name(),
+            if mid_pick { " during a pick" } else { "" }
+        );
+        let back = watch.until(opts.recover_timeout, |w| {
+            w.healthy.get(&stage).copied().unwrap_or(false) && w.pids.get(&stage) != Some(&pid)
+        });
+        let restart = if back {
+            watch.log[log_index..].iter().find_map(|e| match e {
+                RunEvent::Healthy { stage: s, pid: p, at } if *s == stage && *p != pid => {
+                    Some(at.duration_since(kill_at))
+                }
+                _ => None,
+            })
+        } else {
+            None
+        };
+        // Resume comes once everything is healthy again; wait for it so the next blow lands
+        // on a running harvest.
+        let stop_issued = |w: &Watch| {
+            w.log[log_index..]
+                .iter()
+                .any(|e| matches!(e, RunEvent::Safety(SafetyEvent::StopIssued { .. })))
+        };
+        watch.pump(Duration::from_millis(50));
+        let issued = stop_issued(watch);
+        if issued {
+            watch.until(opts.recover_timeout, |w| {
+                w.log[log_index..]
+                    .iter()
+                    .any(|e| matches!(e, RunEvent::Safety(SafetyEvent::Resumed { .. })))
+            });
+        }
+        watch.until(opts.recover_timeout, |w| w.all_healthy(stages));
+        let arm_stop = if issued {
+            arm_stop_time(watch, log_index, kill_at, kill_ns)
+        } else {
+            None
+        };
+        report.rounds.push(Round {
+            stage,
+            blow,
+            mid_pick,
+            restart,
+            arm_stop,
+            stop_issued: issued,
+        });
+        if watch.ended {
+            return Err(anyhow!("the supervisor ended during the chaos"));
+        }
+        log_snapshot.update(config);
+    }
+    watch.pump(Duration::from_millis(200));
+    log_snapshot.update(config);
+    log_snapshot.finish(config, report);
+    Ok(())
+}
+
+/// Kill to arm stopped for the round whose events start at `log_index`.
+fn arm_stop_time(
+    watch: &Watch,
+    log_index: usize,
+    kill_at: Instant,
+    kill_ns: u64,
+) -> Option<(Duration, StopPath)> {
+    let (path, issued_at) = watch.log[log_index..].iter().find_map(|e| match e {
+        RunEvent::Safety(SafetyEvent::StopIssued { path, at, .. }) => Some((*path, *at)),
+        _ => None,
+    })?;
+    match path {
+        StopPath::Direct => watch.log[log_index..].iter().find_map(|e| match e {
+            RunEvent::Safety(SafetyEvent::DirectStopDone { report, .. }) => report
+                .arm_stop
+                .as_ref()
+                .ok()
+                .map(|d| (issued_at.duration_since(kill_at) + *d, StopPath::Direct)),
+            _ => None,
+        }),
+        StopPath::Hwio => watch
+            .arm_history
+            .iter()
+            .find(|(t, phase)| *t >= kill_ns && *phase == PickPhase::SafeStop as u32)
+            .map(|(t, _)| (Duration::from_nanos(t - kill_ns), StopPath::Hwio)),
+        StopPath::NoArm => Some((issued_at.duration_since(kill_at), StopPath::NoArm)),
+    }
+}
+
+/// Committed harvest-log records seen so far: (attempt id) -> (outcome, request id).
+#[derive(Default)]
+struct LogSnapshot {
+    committed: BTreeMap<i64, (String, u64)>,
+    lost: u64,
+    available: bool,
+}
+
+impl LogSnapshot {
+    fn read(config: &Config) -> Option<Vec<pepper_planning::harvest_log::AttemptRecord>> {
+        let log = pepper_planning::harvest_log::HarvestLog::open_read_only(&config.planning.harvest_log_path)
+            .ok()?;
+        let mut all = Vec::new();
+        for r in log.runs().ok()? {
+            all.extend(log.attempts(r.run_id).ok()?);
+        }
+        Some(all)
+    }
+
+    fn update(&mut self, config: &Config) {
+        if !config.supervisor.stages.iter().any(|s| s == "planning") {
+            return;
+        }
+        let Some(attempts) = Self::read(config) else {
+            return;
+        };
+        self.available = true;
+        let now: HashMap<i64, (Option<String>, u64)> = attempts
+            .iter()
+            .map(|a| (a.attempt_id, (a.outcome.clone(), a.request_id)))
+            .collect();
+        for (id, (outcome, request)) in &self.committed {
+            match now.get(id) {
+                Some((Some(o), r)) if o == outcome && r == request => {}
+                _ => {
+                    log::error!("harvest log: committed attempt {id} ({outcome}) vanished or changed");
+                    self.lost += 1;
+                }
+            }
+        }
+        self.committed.retain(|id, _| now.contains_key(id));
+        for a in attempts {
+            if let Some(o) = a.outcome {
+                self.committed.entry(a.attempt_id).or_insert((o, a.request_id));
+            }
+        }
+    }
+
+    fn finish(&self, config: &Config, report: &mut ChaosReport) {
+        if !self.available {
+            return;
+        }
+        let Some(attempts) = Self::read(config) else {
+            return;
+        };
+        let integrity =
+            pepper_planning::harvest_log::HarvestLog::open_read_only(&config.planning.harvest_log_path)
+                .and_then(|l| l.integrity_check())
+                .unwrap_or_else(|e| e.to_string());
+        // The same fruit: a target within the freeze radius of an earlier successful one.
+        let radius = config.planning.freeze_radius_mm;
+        let mut duplicates = 0u64;
+        let mut open = 0u64;
+        for (i, a) in attempts.iter().enumerate() {
+            if a.outcome.is_none() {
+                open += 1;
+            }
+            let again = attempts[..i].iter().any(|b| {
+                b.run_id == a.run_id
+                    && b.outcome.as_deref() == Some("success")
+                    && dist(&b.target_base_mm, &a.target_base_mm) < radius
+            });
+            if again {
+                duplicates += 1;
+            }
+        }
+        report.attempts_seen = attempts.len() as u64;
+        report.duplicate_picks = Some(duplicates);
+        report.lost_records = Some(self.lost + open);
+        report.log_integrity = Some(integrity);
+    }
+}
+
+fn dist(a: &[f64; 3], b: &[f64; 3]) -> f64 {
+    ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
+}
+
+/// p50, p99 and max in milliseconds (`None` without samples).
+pub fn percentiles_ms(samples: &[Duration]) -> Option<(f64, f64, f64)> {
+    if samples.is_empty() {
+        return None;
+    }
+    let mut v: Vec<f64> = samples.iter().map(|d| d.as_secs_f64() * 1e3).collect();
+    v.sort_by(f64::total_cmp);
+    let at = |q: f64| v[((q * (v.len() - 1) as f64).round() as usize).min(v.len() - 1)];
+    Some((at(0.5), at(0.99), v[v.len() - 1]))
+}
+
+impl ChaosReport {
+    pub fn restart_times(&self) -> Vec<Duration> {
+        self.rounds.iter().filter_map(|r| r.restart).collect()
+    }
+    pub fn stop_times(&self) -> Vec<Duration> {
+        self.rounds
+            .iter()
+            .filter_map(|r| r.arm_stop)
+            .filter(|(_, p)| *p != StopPath::NoArm)
+            .map(|(d, _)| d)
+            .collect()
+    }
+    pub fn not_recovered(&self) -> usize {
+        self.rounds.iter().filter(|r| r.restart.is_none()).count()
+    }
+
+    pub fn json(&self) -> serde_json::Value {
+        let pct = |v: Option<(f64, f64, f64)>| match v {
+            Some((p50, p99, max)) => serde_json::json!({"p50_ms": p50, "p99_ms": p99, "max_ms": max}),
+            None => serde_json::Value::Null,
+        };
+        let rounds: Vec<_> = self
+            .rounds
+            .iter()
+            .map(|r| {
+                serde_json::json!({
+                    "stage": r.stage.name(),
+                    "signal": match r.blow { Blow::Kill => "SIGKILL", Blow::Stop => "SIGSTOP" },
+                    "mid_pick": r.mid_pick,
+                    "restart_ms": r.restart.map(|d| d.as_secs_f64() * 1e3),
+                    "stop_issued": r.stop_issued,
+                    "arm_stop_ms": r.arm_stop.map(|(d, _)| d.as_secs_f64() * 1e3),
+                    "arm_stop_path": r.arm_stop.map(|(_, p)| format!("{p:?}")),
+                })
+            })
+            .collect();
+        serde_json::json!({
+            "seed": self.seed,
+            "stages": self.stages,
+            "kills": self.rounds.iter().filter(|r| r.blow == Blow::Kill).count(),
+            "sigstops": self.rounds.iter().filter(|r| r.blow == Blow::Stop).count(),
+            "mid_pick": self.rounds.iter().filter(|r| r.mid_pick).count(),
+            "restarts": self.restarts,
+            "not_recovered": self.not_recovered(),
+            "safe_stops": self.safe_stops,
+            "time_to_restart": pct(percentiles_ms(&self.restart_times())),
+            "time_to_arm_stop": pct(percentiles_ms(&self.stop_times())),
+            "duplicate_picks": self.duplicate_picks,
+            "lost_records": self.lost_records,
+            "harvest_log_integrity": self.log_integrity,
+            "attempts_seen": self.attempts_seen,
+            "rounds": rounds,
+        })
+    }
+
+    pub fn print(&self) {
+        let kills = self.rounds.iter().filter(|r| r.blow == Blow::Kill).count();
+        let stops = self.rounds.len() - kills;
+        let sim = self.rounds.iter().filter(|r| r.stage == StageId::Sim).count();
+        let mid = self.rounds.iter().filter(|r| r.mid_pick).count();
+        println!("chaos seed {}  stages {}", self.seed, self.stages.join(","));
+        println!(
+            "kills {kills} (SIGSTOP {stops}, sim world {sim}, during a pick {mid})  restarts {}  not recovered {}",
+            self.restarts,
+            self.not_recovered()
+        );
+        let fmt = |v: Option<(f64, f64, f64)>, n: usize| match v {
+            Some((p50, p99, max)) => format!("p50 {p50:.1} ms  p99 {p99:.1} ms  max {max:.1} ms  (n {n})"),
+            None => "n/a".into(),
+        };
+        let rt = self.restart_times();
+        let st = self.stop_times();
+        println!("time to restart   {}", fmt(percentiles_ms(&rt), rt.len()));
+        println!(
+            "time to arm stop  {}  safe stops {}",
+            fmt(percentiles_ms(&st), st.len()),
+            self.safe_stops
+        );
+        let opt = |v: Option<u64>| {
+            v.map(|n| n.to_string())
+                .unwrap_or_else(|| "n/a (no planning)".into())
+        };
+        println!(
+            "duplicate picks {}  lost records {}  harvest log {}  attempts {}",
+            opt(self.duplicate_picks),
+            opt(self.lost_records),
+            self.log_integrity.as_deref().unwrap_or("n/a"),
+            self.attempts_seen
+        );
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn same_seed_same_chaos() {
+        let mut a = Rng(42);
+        let mut b = Rng(42);
+        let xs: Vec<u64> = (0..8).map(|_| a.below(6)).collect();
+        let ys: Vec<u64> = (0..8).map(|_| b.below(6)).collect();
+        assert_eq!(xs, ys);
+        assert!(xs.iter().all(|x| *x < 6));
+        let mut c = Rng(43);
+        assert_ne!(xs, (0..8).map(|_| c.below(6)).collect::<Vec<_>>());
+        let d = Rng(1).between(Duration::from_millis(100), Duration::from_millis(200));
+        assert!(d >= Duration::from_millis(100) && d <= Duration::from_millis(200));
+    }
+
+    #[test]
+    fn percentiles() {
+        let v: Vec<Duration> = (1..=100).map(Duration::from_millis).collect();
+        let (p50, p99, max) = percentiles_ms(&v).unwrap();
+        assert!((p50 - 50.0).abs() <= 1.0);
+        assert!((p99 - 99.0).abs() <= 1.0);
+        assert_eq!(max, 100.0);
+        assert!(percentiles_ms(&[]).is_none());
+    }
+}

@@ -1,0 +1,120 @@
+//! `pepper chaos` on the process graph that exists in this build (capture, planning, hwio, probe,
+//! and tracking / inference once they are built), with the FR5 and STM32 emulators owned by the
+//! test: every blow is recovered, the arm gets its stop whenever hwio or planning died, a stage
+//! hung or a pick was under way, and the harvest log keeps every committed record, once.
+
+mod safe_state_support;
+
+use pepper_integration_tests::*;
+use pepper_sim::emulators::{Fr5EmulatorConfig, Stm32Emulator, Stm32EmulatorConfig};
+use safe_state_support::*;
+use std::time::Duration;
+
+#[test]
+fn chaos_kills_and_a_hang_are_recovered_with_the_arm_stopped() {
+    let defaults = pepper_config::Config::default();
+    let ctl = Controller::start_with(Fr5EmulatorConfig {
+        initial_pose: defaults.arm.initial_pose,
+        ..Default::default()
+    });
+    let board = Stm32Emulator::start(Stm32EmulatorConfig::default(), None).expect("STM32 emulator");
+    // Stages whose binaries this build has, in pipeline order (inference needs a model file:
+    // left out here).
+    let stages: Vec<&str> = ["capture", "tracking", "planning", "hwio", "probe"]
+        .into_iter()
+        .filter(|s| has_binary(s))
+        .collect();
+    assert!(stages.contains(&"capture") && stages.contains(&"probe"));
+    let ns = unique_namespace("chaos");
+    let dir = write_config("chaos", "").with_file_name("");
+    let log_path = dir.join("harvest.sqlite");
+    let _ = std::fs::remove_file(&log_path);
+    let stage_list = stages
+        .iter()
+        .map(|s| format!("\"{s}\""))
+        .collect::<Vec<_>>()
+        .join(", ");
+    let toml = format!(
+        r#"
+[ipc]
+namespace = "{ns}"
+[camera]
+backend = "synthetic"
+width = 160
+height = 120
+fps = 30
+[arm]
+controller_host = "127.0.0.1"
+rpc_port = {rpc}
+state_port = {state}
+[effector]
+device = "{dev}"
+[planning]
+harvest_log_path = "{log}"
+[supervisor]
+stages = [{stage_list}]
+heartbeat_period_ms = 100
+heartbeat_deadline_ms = 800
+restart_backoff_initial_ms = 100
+restart_backoff_max_ms = 800
+max_restarts = 100
+resume_settle_ms = 300
+"#,
+        rpc = ctl.rpc_port(),
+        state = ctl.emu.state_addr().port(),
+        dev = board.device_path().display(),
+        log = log_path.display(),
+    );
+    let cfg = write_config("chaos", &toml);
+    let cfg_s = path_str(&cfg);
+    let mut chaos = Spawned::new(
+        &bin_dir().join("pepper"),
+        &[
+            "chaos",
+            "--config",
+            &cfg_s,
+            "--seed",
+            "11",
+            "--kills",
+            "8",
+            "--min-gap-ms",
+            "200",
+            "--max-gap-ms",
+            "1500",
+            "--json",
+        ],
+        &repo_root(),
+    );
+    let status = chaos.wait_exit(Duration::from_secs(600));
+    chaos.drain(Duration::from_secs(5));
+    let line = chaos
+        .seen
+        .iter()
+        .find(|l| l.starts_with('{'))
+        .unwrap_or_else(|| panic!("no JSON report (exit {status})"))
+        .clone();
+    let v: serde_json::Value = serde_json::from_str(&line).expect("json");
+    eprintln!("chaos report: {v}");
+    assert_eq!(v["not_recovered"], 0, "every stage came back");
+    assert_eq!(v["sigstops"], 1, "one hang");
+    for r in v["rounds"].as_array().expect("rounds") {
+        let stage = r["stage"].as_str().unwrap_or("?");
+        let must_stop =
+            matches!(stage, "hwio" | "planning" | "sim") || r["signal"] == "SIGSTOP" || r["mid_pick"] == true;
+        if must_stop {
+            assert_eq!(r["stop_issued"], true, "no safe stop for {r}");
+            if stages.contains(&"hwio") {
+                let ms = r["arm_stop_ms"]
+                    .as_f64()
+                    .unwrap_or_else(|| panic!("arm never stopped: {r}"));
+                assert!(ms < 5000.0, "arm stop took {ms} ms: {r}");
+            }
+        }
+    }
+    if stages.contains(&"planning") {
+        assert_eq!(v["duplicate_picks"], 0);
+        assert_eq!(v["lost_records"], 0);
+        assert_eq!(v["harvest_log_integrity"], "ok");
+    }
+    assert!(status.success(), "pepper chaos failed: {v}");
+}
