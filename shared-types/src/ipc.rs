@@ -300,6 +300,14 @@ impl FrameSubscriber {
             .map_err(|e| err("frame receive", "frames", e))
     }
 
+    /// Whether a frame is queued (lets a consumer that holds frames release one only when a
+    /// newer frame is waiting).
+    pub fn has_samples(&self) -> Result<bool, IpcError> {
+        self.subscriber
+            .has_samples()
+            .map_err(|e| err("frame has_samples", "frames", e))
+    }
+
     /// The newest queued frame, dropping older ones; returns it with the number skipped.
     pub fn receive_newest(&self) -> Result<(Option<FrameSample>, u64), IpcError> {
         let mut newest = None;
@@ -321,11 +329,12 @@ impl FrameSubscriber {
 
 /// Waits for a notification. A signal (SIGTERM, SIGINT) interrupting the wait is not an error:
 /// the caller's next `Node::wait` reports the termination request.
+///
+/// A timeout under one microsecond polls instead: iceoryx2 sets it as the socket's
+/// `SO_RCVTIMEO`, in whole microseconds, and a zero `SO_RCVTIMEO` means "block forever".
 fn wait_listener(listener: &Listener<Svc>, timeout: Duration, name: &str) -> Result<(), IpcError> {
     use iceoryx2::port::listener::ListenerWaitError;
-    // A zero timeout becomes SO_RCVTIMEO 0 in iceoryx2's socket waiter, which means "block
-    // forever": a loop that is late and asks for no wait would hang until the next event.
-    let waited = if timeout.is_zero() {
+    let waited = if timeout < Duration::from_micros(1) {
         listener.try_wait(|_| {})
     } else {
         listener.timed_wait(|_| {}, timeout)
@@ -547,6 +556,32 @@ impl<Req: Message, Resp: Message> RequestServer<Req, Resp> {
 }
 
 #[cfg(test)]
+mod wait_tests {
+    use super::*;
+
+    /// A zero (or sub-microsecond) timeout returns at once instead of blocking forever.
+    #[test]
+    fn zero_and_tiny_timeouts_do_not_block() {
+        init_logging();
+        let (tx, rx) = std::sync::mpsc::channel();
+        // Ports are not Send: the waiting side lives in its own thread, so a hang fails the test.
+        std::thread::spawn(move || {
+            let name = format!("pepper/wz{}/heartbeat", std::process::id());
+            let node = create_named_node("waittest").unwrap();
+            let sub = MessageSubscriber::<u64>::new(&node, &name).unwrap();
+            for t in [Duration::ZERO, Duration::from_nanos(500)] {
+                sub.wait(t).unwrap();
+            }
+            let _ = tx.send(());
+        });
+        assert!(
+            rx.recv_timeout(Duration::from_secs(30)).is_ok(),
+            "a zero timeout blocked"
+        );
+    }
+}
+
+#[cfg(test)]
 mod request_response_tests {
     use super::*;
     use crate::{PickOutcome, PickRequest, PickResult, FORMAT_VERSION};
@@ -597,31 +632,6 @@ mod request_response_tests {
         drop(pending);
         let pending = client.send(&req).unwrap();
         assert_eq!(pending.number_of_server_connections(), 0);
-    }
-}
-
-#[cfg(test)]
-mod wait_tests {
-    use super::*;
-    use crate::Heartbeat;
-
-    #[test]
-    fn a_zero_timeout_does_not_block() {
-        init_logging();
-        let name = crate::heartbeat(&format!("zw{}", std::process::id()), StageId::Probe);
-        let (tx, rx) = std::sync::mpsc::channel();
-        // On its own thread: the bug this guards against blocks forever.
-        std::thread::spawn(move || {
-            let node = create_named_node("zwtest").unwrap();
-            let sub = MessageSubscriber::<Heartbeat>::new(&node, &name).unwrap();
-            let t = std::time::Instant::now();
-            sub.wait(Duration::ZERO).unwrap();
-            let _ = tx.send(t.elapsed());
-        });
-        let took = rx
-            .recv_timeout(Duration::from_secs(20))
-            .expect("wait(Duration::ZERO) never returned");
-        assert!(took < Duration::from_secs(5), "wait(0) blocked for {took:?}");
     }
 }
 

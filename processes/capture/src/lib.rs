@@ -9,6 +9,7 @@
 #[cfg(feature = "realsense")]
 pub mod realsense;
 pub mod recovery;
+pub mod sim;
 pub mod synthetic;
 
 use pepper_config::{CameraBackend, Config};
@@ -106,9 +107,7 @@ pub trait FrameSource {
 pub fn open_source(config: &Config) -> Result<Box<dyn FrameSource>, CaptureError> {
     match config.camera.backend {
         CameraBackend::Synthetic => Ok(Box::new(synthetic::SyntheticSource::new(&config.camera))),
-        CameraBackend::Sim => Err(CaptureError::Unsupported(
-            "camera.backend = \"sim\" needs the simulated world, which this build does not have yet".into(),
-        )),
+        CameraBackend::Sim => Ok(Box::new(sim::SimSource::new(config, false)?)),
         #[cfg(feature = "realsense")]
         CameraBackend::Realsense | CameraBackend::Bag => {
             Ok(Box::new(realsense::RealsenseSource::open(&config.camera)?))
