@@ -58,6 +58,14 @@ fn wait_stop(ctl: &Controller, run: &mut Spawned, since: Instant, what: &str) ->
     }
 }
 
+/// Kills per kind (PEPPER_SAFE_STATE_ROUNDS; more for a measurement run, 5 in CI).
+fn rounds() -> usize {
+    std::env::var("PEPPER_SAFE_STATE_ROUNDS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(5)
+}
+
 fn wait_resumed(run: &mut Spawned) {
     run.wait_for("resume", GENEROUS, |l| {
         l.contains("every stage healthy again: Resume")
@@ -87,7 +95,7 @@ fn stage_deaths_and_hangs_stop_the_arm_at_the_controller_then_resume() {
     let mut direct = Vec::new();
 
     // planning dies: hwio is alive and stops the arm on the SafetyCommand.
-    for _ in 0..5 {
+    for _ in 0..rounds() {
         let pid = latest_pid(&run, "planning");
         let killed = Instant::now();
         kill(Pid::from_raw(pid), Signal::SIGKILL).expect("kill planning");
@@ -97,7 +105,7 @@ fn stage_deaths_and_hangs_stop_the_arm_at_the_controller_then_resume() {
     }
 
     // hwio dies: the supervisor stops the arm over its own connection.
-    for _ in 0..5 {
+    for _ in 0..rounds() {
         let pid = latest_pid(&run, "hwio");
         let killed = Instant::now();
         kill(Pid::from_raw(pid), Signal::SIGKILL).expect("kill hwio");
