@@ -318,3 +318,46 @@ fn real_hwio_stops_the_arm_and_the_supervisor_stops_it_when_hwio_dies() {
     run.signal(Signal::SIGTERM);
     assert!(run.wait_exit(GENEROUS).success());
 }
+
+/// Too many restarts of one stage escalate: the arm is stopped (hwio alive: by hwio), the run
+/// ends with the reason and a failure status.
+#[test]
+fn restart_limit_escalates_to_a_safe_stop_and_ends_the_run() {
+    let ctl = Controller::start();
+    let ns = unique_namespace("escalate");
+    let toml = config(&ns, ctl.rpc_port()).replace("max_restarts = 100", "max_restarts = 1");
+    let cfg = write_config("escalate", &toml);
+    let bins = bin_dir_with_fakes("escalate", &["hwio", "planning"]);
+    let cfg_s = path_str(&cfg);
+    let mut run = Spawned::with_env(
+        &bin_dir().join("pepper"),
+        &["run", "--config", &cfg_s],
+        &repo_root(),
+        &[("PEPPER_BIN_DIR", &path_str(&bins))],
+    );
+    run.wait_for("all healthy", GENEROUS, |l| l.contains("all 3 stages healthy"));
+    let first = latest_pid(&run, "probe");
+    kill(Pid::from_raw(first), Signal::SIGKILL).expect("kill probe");
+    run.wait_for("probe back", GENEROUS, |l| {
+        l.contains("started probe (pid") && started_pid(l) != Some(first)
+    });
+    let second = latest_pid(&run, "probe");
+    let killed = Instant::now();
+    kill(Pid::from_raw(second), Signal::SIGKILL).expect("kill probe again");
+    run.wait_for("escalation", GENEROUS, |l| l.contains("SAFE STOP (escalation"));
+    let at = wait_stop(&ctl, &mut run, killed, "StopMotion on escalation");
+    eprintln!(
+        "escalation -> StopMotion at the controller: {:.1} ms",
+        at.duration_since(killed).as_secs_f64() * 1e3
+    );
+    let status = run.wait_exit(GENEROUS);
+    run.drain(Duration::from_secs(5));
+    assert!(!status.success(), "the run ends with a failure");
+    assert!(
+        run.seen
+            .iter()
+            .any(|l| l.contains("stage probe restarted 2 times within 60 s: giving up")),
+        "the reason is said"
+    );
+    let _ = std::fs::remove_dir_all(&bins);
+}
