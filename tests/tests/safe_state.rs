@@ -66,6 +66,13 @@ fn rounds() -> usize {
         .unwrap_or(5)
 }
 
+/// Like `wait_for`, but also accepts a line already read.
+fn seen_or_wait(run: &mut Spawned, what: &str, needle: &str) {
+    if !run.seen.iter().any(|l| l.contains(needle)) {
+        run.wait_for(what, GENEROUS, |l| l.contains(needle));
+    }
+}
+
 fn wait_resumed(run: &mut Spawned) {
     run.wait_for("resume", GENEROUS, |l| {
         l.contains("every stage healthy again: Resume")
@@ -221,7 +228,7 @@ fn real_hwio_stops_the_arm_and_the_supervisor_stops_it_when_hwio_dies() {
         &repo_root(),
     );
     run.wait_for("all healthy", GENEROUS, |l| l.contains("all 3 stages healthy"));
-    run.wait_for("hwio ready", GENEROUS, |l| l.contains("ready for picks"));
+    seen_or_wait(&mut run, "hwio ready", "ready for picks");
     let mut via_hwio = Vec::new();
     let mut direct = Vec::new();
 
@@ -360,4 +367,80 @@ fn restart_limit_escalates_to_a_safe_stop_and_ends_the_run() {
         "the reason is said"
     );
     let _ = std::fs::remove_dir_all(&bins);
+}
+
+/// The hardware disappears (both emulators go away, as when the simulated world is killed) and
+/// comes back: hwio fails on the lost link, the supervisor keeps restarting it (its own stop
+/// cannot reach a dead controller and says so), and the harvest resumes once the controller
+/// and the board answer again.
+#[test]
+fn hardware_that_disappears_and_returns_is_survived() {
+    use pepper_sim::emulators::{Fr5EmulatorConfig, Stm32Emulator, Stm32EmulatorConfig};
+    if !has_binary("hwio") || !has_binary("planning") {
+        eprintln!("pepper-hwio / pepper-planning not built: skipped");
+        return;
+    }
+    let defaults = pepper_config::Config::default();
+    let emu_cfg = |rpc_port: u16, state_port: u16| Fr5EmulatorConfig {
+        initial_pose: defaults.arm.initial_pose,
+        rpc_port,
+        state_port,
+        ..Default::default()
+    };
+    let ctl = Controller::start_with(emu_cfg(0, 0));
+    let (rpc_port, state_port) = (ctl.rpc_port(), ctl.emu.state_addr().port());
+    let board = Stm32Emulator::start(Stm32EmulatorConfig::default(), None).expect("STM32 emulator");
+    let cfg_path = write_config("hwgone", "");
+    // The board's pty changes when it comes back: hwio opens it through a link we re-point.
+    let device = cfg_path.with_file_name("effector");
+    let _ = std::fs::remove_file(&device);
+    std::os::unix::fs::symlink(board.device_path(), &device).expect("device link");
+    let ns = unique_namespace("hwgone");
+    let toml = config(&ns, rpc_port)
+        .replace(
+            "[effector]\ndevice = \"/nonexistent/pepper-test-effector\"",
+            &format!("[effector]\ndevice = \"{}\"", device.display()),
+        )
+        .replace(
+            "call_timeout_ms = 2000",
+            &format!("call_timeout_ms = 500\nstate_port = {state_port}\nlink_loss_ms = 1000"),
+        )
+        + &format!(
+            "[planning]\nharvest_log_path = \"{}\"\n",
+            cfg_path.with_file_name("harvest.sqlite").display()
+        );
+    let cfg = write_config("hwgone", &toml);
+    let cfg_s = path_str(&cfg);
+    let mut run = Spawned::new(
+        &bin_dir().join("pepper"),
+        &["run", "--config", &cfg_s],
+        &repo_root(),
+    );
+    run.wait_for("all healthy", GENEROUS, |l| l.contains("all 3 stages healthy"));
+    seen_or_wait(&mut run, "hwio ready", "ready for picks");
+    let hwio_pid = latest_pid(&run, "hwio");
+    drop(ctl);
+    drop(board);
+    run.wait_for("hwio fails on the lost hardware", GENEROUS, |l| {
+        l.contains(&format!("hwio (pid {hwio_pid}) failed"))
+    });
+    run.wait_for("safe stop", GENEROUS, |l| l.contains("SAFE STOP (hwio"));
+    std::thread::sleep(Duration::from_secs(2));
+    // The hardware returns on the same addresses.
+    let ctl = Controller::start_with(emu_cfg(rpc_port, state_port));
+    let board = Stm32Emulator::start(Stm32EmulatorConfig::default(), None).expect("STM32 emulator");
+    let _ = std::fs::remove_file(&device);
+    std::os::unix::fs::symlink(board.device_path(), &device).expect("device link");
+    run.wait_for("hwio ready again", GENEROUS, |l| l.contains("ready for picks"));
+    wait_resumed(&mut run);
+    run.wait_for("back home", GENEROUS, |l| l.contains("accepting picks"));
+    assert!(
+        ctl.emu
+            .commands()
+            .iter()
+            .any(|c| c.method == "MoveJ" || c.method == "MoveL"),
+        "the arm was driven home on the returned controller"
+    );
+    run.signal(Signal::SIGTERM);
+    assert!(run.wait_exit(GENEROUS).success());
 }
