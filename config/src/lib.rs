@@ -10,6 +10,7 @@ mod camera;
 mod effector;
 mod error;
 mod inference;
+mod operator;
 mod planning;
 mod sim;
 mod stage_args;
@@ -21,6 +22,7 @@ pub use camera::*;
 pub use effector::*;
 pub use error::*;
 pub use inference::*;
+pub use operator::*;
 pub use planning::*;
 pub use sim::*;
 pub use stage_args::*;
@@ -43,6 +45,7 @@ pub struct Config {
     pub effector: EffectorConfig,
     pub sim: SimConfig,
     pub supervisor: SupervisorConfig,
+    pub operator: OperatorConfig,
 }
 
 /// Shared-memory transport.
@@ -103,6 +106,7 @@ impl Config {
         self.effector.validate(&mut v);
         self.sim.validate(&mut v);
         self.supervisor.validate(&mut v);
+        self.operator.validate(&mut v);
         v.finish()
     }
 
