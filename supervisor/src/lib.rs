@@ -3,6 +3,7 @@
 
 pub mod child;
 pub mod observe;
+pub mod operator;
 pub mod safety;
 pub mod supervise;
 pub mod systemd;

@@ -163,6 +163,8 @@ fn main() -> ExitCode {
                 }
                 None => None,
             };
+            // The operator page runs beside the supervision loop; it stops when `pepper run` ends.
+            let _page = pepper_supervisor::operator::start(&cfg);
             match run(
                 &cfg,
                 &RunOptions {

@@ -1,0 +1,196 @@
+//! The operator page end to end: `pepper run` (capture + probe) serves the page, the live JPEG
+//! follows the shared-memory frames, and the actions are refused without the token and
+//! accepted with it (the stop published as a safety command).
+
+use pepper_integration_tests::*;
+use std::io::{Read, Write};
+use std::net::TcpStream;
+use std::time::{Duration, Instant};
+
+const TOKEN: &str = "op-test-token-0123456789";
+
+fn config(ns: &str) -> String {
+    format!(
+        r#"
+[ipc]
+namespace = "{ns}"
+[camera]
+backend = "synthetic"
+width = 320
+height = 240
+fps = 15
+[supervisor]
+stages = ["capture", "probe"]
+heartbeat_deadline_ms = 3000
+[operator]
+address = "127.0.0.1:0"
+token = "{TOKEN}"
+image_width_px = 320
+image_max_hz = 10.0
+"#
+    )
+}
+
+struct Reply {
+    status: u16,
+    headers: Vec<(String, String)>,
+    body: Vec<u8>,
+}
+
+impl Reply {
+    fn header(&self, name: &str) -> Option<&str> {
+        self.headers
+            .iter()
+            .find(|(n, _)| n.eq_ignore_ascii_case(name))
+            .map(|(_, v)| v.as_str())
+    }
+    fn json(&self) -> serde_json::Value {
+        serde_json::from_slice(&self.body).unwrap_or_else(|e| panic!("not JSON ({e}): {:?}", self.body))
+    }
+}
+
+/// A one-shot HTTP/1.1 request (the page closes every connection).
+fn request(addr: &str, method: &str, path: &str, auth: Option<&str>) -> Reply {
+    let mut s = TcpStream::connect(addr).expect("connect to the page");
+    s.set_read_timeout(Some(Duration::from_secs(30)))
+        .expect("timeout");
+    let auth = auth
+        .map(|t| format!("Authorization: Bearer {t}\r\n"))
+        .unwrap_or_default();
+    write!(
+        s,
+        "{method} {path} HTTP/1.1\r\nHost: {addr}\r\n{auth}Content-Length: 0\r\n\r\n"
+    )
+    .expect("send");
+    let mut raw = Vec::new();
+    s.read_to_end(&mut raw).expect("read reply");
+    let split = raw.windows(4).position(|w| w == b"\r\n\r\n").expect("header end");
+    let head = String::from_utf8_lossy(&raw[..split]).to_string();
+    let mut lines = head.lines();
+    let status = lines
+        .next()
+        .and_then(|l| l.split_whitespace().nth(1))
+        .and_then(|c| c.parse().ok())
+        .expect("status line");
+    let headers = lines
+        .filter_map(|l| l.split_once(':'))
+        .map(|(n, v)| (n.trim().to_string(), v.trim().to_string()))
+        .collect();
+    Reply {
+        status,
+        headers,
+        body: raw[split + 4..].to_vec(),
+    }
+}
+
+/// Fetches the live image until it shows a frame newer than `after`.
+fn image_after(addr: &str, path: &str, after: u64) -> (u64, Vec<u8>) {
+    let deadline = Instant::now() + GENEROUS;
+    loop {
+        let r = request(addr, "GET", path, None);
+        if r.status == 200 {
+            assert_eq!(r.header("Content-Type"), Some("image/jpeg"));
+            assert_eq!(&r.body[..2], &[0xff, 0xd8], "a JPEG");
+            let seq: u64 = r
+                .header("X-Frame-Sequence")
+                .and_then(|v| v.parse().ok())
+                .expect("frame sequence header");
+            if seq > after {
+                return (seq, r.body);
+            }
+        } else {
+            assert_eq!(r.status, 503, "only 'no frame yet' before the first image");
+        }
+        assert!(
+            Instant::now() < deadline,
+            "{path} never showed a frame after {after}"
+        );
+        std::thread::sleep(Duration::from_millis(200));
+    }
+}
+
+#[test]
+fn page_serves_live_images_and_guards_the_actions() {
+    let ns = unique_namespace("operator");
+    let cfg = write_config("operator", &config(&ns));
+    let cfg_s = cfg.display().to_string();
+    let mut run = Spawned::new(
+        &bin_dir().join("pepper"),
+        &["run", "--config", &cfg_s],
+        &repo_root(),
+    );
+    let line = run.wait_for("the page address", GENEROUS, |l| {
+        l.contains("operator page on http://")
+    });
+    let addr = line
+        .split("http://")
+        .nth(1)
+        .and_then(|s| s.split('/').next())
+        .expect("address")
+        .to_string();
+    run.wait_for("all healthy", GENEROUS, |l| l.contains("stages healthy"));
+
+    let page = request(&addr, "GET", "/", None);
+    assert_eq!(page.status, 200);
+    assert!(String::from_utf8_lossy(&page.body).contains("id=\"btn-stop\""));
+
+    // The live image follows the frames: two fetches, two different frames and images.
+    let (seq1, jpeg1) = image_after(&addr, "/api/frame.jpg", 0);
+    let (seq2, jpeg2) = image_after(&addr, "/api/frame.jpg", seq1);
+    assert!(seq2 > seq1);
+    assert_ne!(jpeg1, jpeg2, "a newer frame gives a different image");
+    let (_, depth) = image_after(&addr, "/api/depth.jpg", 0);
+    assert!(depth.len() > 100);
+
+    let state = request(&addr, "GET", "/api/state", None).json();
+    assert_eq!(state["operator"]["actions_enabled"], serde_json::json!(true));
+    let stages: Vec<&str> = state["stages"]
+        .as_array()
+        .expect("stages")
+        .iter()
+        .filter_map(|s| s["stage"].as_str())
+        .collect();
+    assert_eq!(stages, vec!["capture", "probe"]);
+
+    // Actions: refused without or with a wrong token, nothing published.
+    assert_eq!(request(&addr, "POST", "/api/action/stop", None).status, 401);
+    assert_eq!(
+        request(&addr, "POST", "/api/action/stop", Some("not-the-token-at-all")).status,
+        403
+    );
+    assert_eq!(request(&addr, "GET", "/api/action/stop", Some(TOKEN)).status, 405);
+    let state = request(&addr, "GET", "/api/state", None).json();
+    assert_eq!(state["operator"]["mode"], "running");
+
+    // With the token: stop is the safe state (a SafeStop safety command), start resumes.
+    let r = request(&addr, "POST", "/api/action/stop", Some(TOKEN));
+    assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
+    assert_eq!(r.json()["mode"], "stopped");
+    run.wait_for("the stop published", GENEROUS, |l| {
+        l.contains("operator page: SafeStop")
+    });
+    let deadline = Instant::now() + GENEROUS;
+    loop {
+        let state = request(&addr, "GET", "/api/state", None).json();
+        let cmds = state["operator"]["safety_commands"]
+            .as_array()
+            .cloned()
+            .unwrap_or_default();
+        if state["operator"]["mode"] == "stopped" && cmds.iter().any(|c| c["kind"] == "SafeStop") {
+            break;
+        }
+        assert!(Instant::now() < deadline, "state never showed the stop: {state}");
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    let r = request(&addr, "POST", "/api/action/start", Some(TOKEN));
+    assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
+    assert_eq!(r.json()["mode"], "running");
+
+    run.signal(nix::sys::signal::Signal::SIGTERM);
+    let status = run.wait_exit(GENEROUS);
+    assert!(status.success(), "pepper run exits 0 on SIGTERM: {status:?}");
+    assert!(
+        TcpStream::connect(&addr).is_err(),
+        "the page is gone once pepper run has exited"
+    );
+}
