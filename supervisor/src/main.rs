@@ -42,6 +42,17 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// End-effector bring-up: status, open MM, close, release, stop, ping, reset.
+    Effector(pepper_hwio::cli::EffectorArgs),
+    /// Arm bring-up: status, home, stop, reset, move X Y Z [RX RY RZ].
+    Arm(pepper_hwio::cli::ArmArgs),
+    /// Track MOTChallenge detections offline (image plane), writing MOTChallenge results.
+    Track(pepper_tracking::TrackArgs),
+    /// The paper's experiments, regenerated as a report.
+    Eval {
+        #[command(subcommand)]
+        command: EvalCommand,
+    },
     /// Record the live RealSense camera into a .bag (runs `pepper-capture record`).
     Record {
         #[arg(long, default_value = DEFAULT_CONFIG_PATH)]
@@ -56,6 +67,45 @@ enum Command {
         #[command(subcommand)]
         command: ConfigCommand,
     },
+    /// Print the harvest log: one run's attempts as CSV or JSON (docs/planning.md).
+    Log(pepper_planning::log_cli::LogArgs),
+    /// Calibration tools.
+    Calibrate {
+        #[command(subcommand)]
+        command: CalibrateCommand,
+    },
+    /// The simulated field: detection datasets, tracking sequences, snapshots.
+    Sim {
+        #[command(subcommand)]
+        command: pepper_sim::cli::SimCommand,
+    },
+}
+
+#[derive(Subcommand)]
+enum CalibrateCommand {
+    /// Eye-in-hand calibration (tool_T_camera) from pose pairs in OpenCV's names.
+    HandEye(pepper_planning::hand_eye::HandEyeArgs),
+    /// Write simulated pose pairs whose truth is a config's planning.tool_T_camera.
+    Simulate(pepper_planning::hand_eye_sim::CalibrateSimArgs),
+    /// Drive the (emulated) FR5 through calibration poses and record pose pairs.
+    Collect(pepper_planning::hand_eye_collect::CollectArgs),
+}
+
+/// Runs a tool command: prints its error and exits 1 on failure.
+fn tool(result: anyhow::Result<()>) -> ExitCode {
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("{e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+#[derive(Subcommand)]
+enum EvalCommand {
+    /// Tracking: the paper's Tables 3-6 and the 3D stage on synthetic sequences.
+    Tracking(pepper_tracking::EvalTrackingArgs),
 }
 
 #[derive(Subcommand)]
@@ -78,6 +128,22 @@ fn main() -> ExitCode {
     pepper_shared_types::stage::init_stage_logging();
     let cli = Cli::parse();
     match cli.command {
+        Command::Effector(args) => pepper_hwio::cli::run(Ok(&args)),
+        Command::Arm(args) => pepper_hwio::cli::run(Err(&args)),
+        Command::Log(args) => tool(pepper_planning::log_cli::run_log(&args)),
+        Command::Calibrate {
+            command: CalibrateCommand::HandEye(args),
+        } => tool(pepper_planning::hand_eye::run_hand_eye(&args).map(|_| ())),
+        Command::Calibrate {
+            command: CalibrateCommand::Simulate(args),
+        } => tool(pepper_planning::hand_eye_sim::run_calibrate_sim(&args)),
+        Command::Calibrate {
+            command: CalibrateCommand::Collect(args),
+        } => tool(pepper_planning::hand_eye_collect::run_collect(&args).map(|_| ())),
+        Command::Track(args) => tool(pepper_tracking::run_track(&args)),
+        Command::Eval {
+            command: EvalCommand::Tracking(args),
+        } => tool(pepper_tracking::run_eval_tracking(&args)),
         Command::Record { config, out, seconds } => {
             let capture = match pepper_supervisor::child::stage_binary("capture") {
                 Ok(p) => p,
@@ -147,6 +213,13 @@ fn main() -> ExitCode {
                 }
             }
         }
+        Command::Sim { command } => match pepper_sim::cli::run_sim_command(command) {
+            Ok(()) => ExitCode::SUCCESS,
+            Err(e) => {
+                eprintln!("pepper sim: {e:#}");
+                ExitCode::FAILURE
+            }
+        },
         Command::Run { config, duration_s } => {
             let cfg = match pepper_config::load(&config) {
                 Ok(c) => c,
