@@ -194,3 +194,112 @@ fn page_serves_live_images_and_guards_the_actions() {
         "the page is gone once pepper run has exited"
     );
 }
+
+/// The p50 and p99 (us) of a probe report line `... hand-off p50 X us p99 Y us ...`.
+fn handoff_us(line: &str) -> Option<(f64, f64)> {
+    let w: Vec<&str> = line.split_whitespace().collect();
+    let p50 = w.iter().position(|x| *x == "p50")?;
+    let p99 = w.iter().position(|x| *x == "p99")?;
+    Some((w.get(p50 + 1)?.parse().ok()?, w.get(p99 + 1)?.parse().ok()?))
+}
+
+fn median(v: &mut [f64]) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
+}
+
+/// Figures for docs/operator.md, not a pass/fail test (`cargo test -p pepper-integration-tests
+/// --test operator -- --ignored --nocapture`): the probe's frame hand-off latency at 1280x720 in
+/// alternating phases without and with a viewer polling both images at 5 Hz and the state at
+/// 2 Hz, in one run so that the machine's load is the same for both.
+#[test]
+#[ignore]
+fn handoff_latency_with_and_without_a_viewer() {
+    let ns = unique_namespace("oplat");
+    let toml = config(&ns)
+        .replace(
+            "width = 320\nheight = 240\nfps = 15",
+            "width = 1280\nheight = 720\nfps = 30",
+        )
+        .replace("image_width_px = 320\nimage_max_hz = 10.0", "");
+    let cfg = write_config("oplat", &toml);
+    let cfg_s = cfg.display().to_string();
+    let mut run = Spawned::new(
+        &bin_dir().join("pepper"),
+        &["run", "--config", &cfg_s],
+        &repo_root(),
+    );
+    let line = run.wait_for("the page address", GENEROUS, |l| {
+        l.contains("operator page on http://")
+    });
+    let addr = line
+        .split("http://")
+        .nth(1)
+        .and_then(|s| s.split('/').next())
+        .expect("address")
+        .to_string();
+    run.wait_for("all healthy", GENEROUS, |l| l.contains("stages healthy"));
+    let phase = Duration::from_secs(10);
+    let (mut off50, mut off99, mut on50, mut on99) = (vec![], vec![], vec![], vec![]);
+    let mut images = 0u64;
+    for round in 0..3 {
+        for viewer in [false, true] {
+            let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+            let poller = viewer.then(|| {
+                let (stop, addr) = (stop.clone(), addr.clone());
+                std::thread::spawn(move || {
+                    let mut n = 0u64;
+                    let mut i = 0u64;
+                    while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                        for p in ["/api/frame.jpg", "/api/depth.jpg"] {
+                            if request(&addr, "GET", p, None).status == 200 {
+                                n += 1;
+                            }
+                        }
+                        if i % 2 == 0 {
+                            let _ = request(&addr, "GET", "/api/state", None);
+                        }
+                        i += 1;
+                        std::thread::sleep(Duration::from_millis(200));
+                    }
+                    n
+                })
+            });
+            // Skip the first report of a phase (it spans the switch).
+            let _ = run.wait_for("a probe report", GENEROUS, |l| l.contains("hand-off p50"));
+            let end = Instant::now() + phase;
+            while Instant::now() < end {
+                let l = run.wait_for("a probe report", GENEROUS, |l| l.contains("hand-off p50"));
+                if let Some((p50, p99)) = handoff_us(&l) {
+                    let (a, b) = if viewer {
+                        (&mut on50, &mut on99)
+                    } else {
+                        (&mut off50, &mut off99)
+                    };
+                    a.push(p50);
+                    b.push(p99);
+                }
+            }
+            stop.store(true, std::sync::atomic::Ordering::Relaxed);
+            if let Some(p) = poller {
+                images += p.join().unwrap_or(0);
+            }
+            eprintln!("round {round} viewer {viewer}: done");
+        }
+    }
+    let state = request(&addr, "GET", "/api/state", None).json();
+    println!(
+        "FIGURES probe hand-off 1280x720: without viewer p50 median {:.0} us, p99 median {:.0} us ({} reports); \
+         with viewer p50 median {:.0} us, p99 median {:.0} us ({} reports); {images} images served, \
+         last encode {:.1} ms",
+        median(&mut off50),
+        median(&mut off99),
+        off50.len(),
+        median(&mut on50),
+        median(&mut on99),
+        on50.len(),
+        state["operator"]["encode_ms_last"].as_f64().unwrap_or(f64::NAN)
+    );
+    run.signal(nix::sys::signal::Signal::SIGTERM);
+    assert!(run.wait_exit(GENEROUS).success());
+}
