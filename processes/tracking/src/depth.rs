@@ -28,7 +28,11 @@ pub struct DepthPlane<'a> {
 
 impl<'a> DepthPlane<'a> {
     pub fn new(width: u32, height: u32, data: &'a [u8]) -> Result<Self, DepthError> {
-        let want = width as usize * height as usize * DEPTH_BYTES_PER_PIXEL;
+        // Checked: the sides may come from an unvalidated header.
+        let want = (width as usize)
+            .checked_mul(height as usize)
+            .and_then(|n| n.checked_mul(DEPTH_BYTES_PER_PIXEL))
+            .unwrap_or(usize::MAX);
         if data.len() != want {
             return Err(DepthError::SizeMismatch {
                 width,
@@ -225,6 +229,10 @@ pub(crate) mod tests {
 
     #[test]
     fn bad_planes_are_refused() {
+        assert!(matches!(
+            DepthPlane::new(u32::MAX, u32::MAX, &[0u8; 32]),
+            Err(DepthError::SizeMismatch { .. })
+        ));
         assert!(matches!(
             DepthPlane::new(4, 4, &[0u8; 31]),
             Err(DepthError::SizeMismatch { want: 32, .. })

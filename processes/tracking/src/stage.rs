@@ -424,4 +424,32 @@ mod tests {
         assert_eq!((t.track_id, t.state), (id, TrackState::Tracked as u32));
         assert_eq!(st.counters.lists_suspended, 61);
     }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(256))]
+        /// Whatever arrives on the wire, the stage answers with a list or a rejection, never a
+        /// panic, and a list it publishes validates.
+        #[test]
+        fn random_lists_and_headers_never_panic_the_stage(
+            list_bytes in proptest::collection::vec(proptest::num::u8::ANY, core::mem::size_of::<DetectionList>()),
+            header_bytes in proptest::collection::vec(proptest::num::u8::ANY, core::mem::size_of::<FrameHeader>()),
+            count in 0u32..70,
+        ) {
+            let mut st = stage();
+            let mut out = TrackList::default();
+            let mut list: DetectionList = bytemuck::pod_read_unaligned(&list_bytes);
+            let raw = list;
+            let _ = st.process(&raw, None, 0, &mut out);
+            // The same garbage with a valid version and count reaches the tracker.
+            list.format_version = pepper_shared_types::FORMAT_VERSION;
+            list.count = count;
+            list.frame_sequence = u64::MAX - 1;
+            let h: FrameHeader = bytemuck::pod_read_unaligned(&header_bytes);
+            let d = plane_bytes(W, H, |x, y| (x * y) as u16);
+            let frame = depth_input(&h, &d).ok().map(|input| (&h, input));
+            if st.process(&list, frame, 0, &mut out).is_ok() {
+                proptest::prop_assert_eq!(out.validate(), Ok(()));
+            }
+        }
+    }
 }
