@@ -228,19 +228,34 @@ pub fn kalman_noise_ratios(observed_px: &[[f64; 2]], q: f64, r: f64) -> Option<(
     )
 }
 
+/// The filtered centers of one track's observed centers (the first is the first observation),
+/// with the paper's P0.
+pub fn kalman_filtered(observed_px: &[[f64; 2]], qm: &Matrix4<f64>, rm: &Matrix2<f64>) -> Vec<[f64; 2]> {
+    let Some(&first) = observed_px.first() else {
+        return Vec::new();
+    };
+    let mut k = CenterKalman::new(first, 10.0, 1000.0);
+    let mut out = vec![first];
+    for z in &observed_px[1..] {
+        k.predict(1.0, qm);
+        k.update(*z, rm);
+        out.push(k.center_px());
+    }
+    out
+}
+
 /// [`kalman_noise_ratios`] with any `Q` and `R` (e.g. the box-height noise model's).
 pub fn kalman_noise_ratios_with(
     observed_px: &[[f64; 2]],
     qm: &Matrix4<f64>,
     rm: &Matrix2<f64>,
 ) -> Option<(f64, f64)> {
-    let first = *observed_px.first()?;
-    let mut k = CenterKalman::new(first, 10.0, 1000.0);
-    let mut filtered = vec![first[0]];
-    for z in &observed_px[1..] {
-        k.predict(1.0, qm);
-        k.update(*z, rm);
-        filtered.push(k.center_px()[0]);
+    let filtered: Vec<f64> = kalman_filtered(observed_px, qm, rm)
+        .iter()
+        .map(|p| p[0])
+        .collect();
+    if filtered.is_empty() {
+        return None;
     }
     let obs: Vec<f64> = observed_px.iter().map(|p| p[0]).collect();
     let res: Vec<f64> = obs.iter().zip(&filtered).map(|(o, f)| o - f).collect();

@@ -3,9 +3,10 @@
 //! written as a Markdown report plus the MOTChallenge files of Table 4 for py-motmetrics.
 
 use crate::depth::DepthInput;
-use crate::eval::{kalman_noise_ratios, kalman_noise_ratios_with, score, Scores};
+use crate::eval::{kalman_filtered, kalman_noise_ratios, kalman_noise_ratios_with, score, Scores};
 use crate::mot::{write_file, MotRow};
 use crate::offline::{format_results, track_mot_rows};
+use crate::plot::{render, Series, COLOURS, GRAY};
 use crate::synth::{crossing, generate, normal, SynthParams, SynthSequence};
 use crate::synth3d::{Frame3d, Scene3d, Scene3dParams};
 use crate::tracker::{noise_matrices, Tracker};
@@ -152,8 +153,13 @@ pub const PAPER_TABLE6: [(f64, f64, f64); 5] = [
 /// The paper's 60-frame breeze sequence, synthesised: a junction swaying a few pixels with
 /// detector jitter; the x coordinate is what Tables 5 and 6 score.
 pub fn breeze_track(seed: u64) -> Vec<[f64; 2]> {
+    breeze_track_frames(seed, 60)
+}
+
+/// [`breeze_track`] of any length.
+pub fn breeze_track_frames(seed: u64, frames: usize) -> Vec<[f64; 2]> {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-    (0..60)
+    (0..frames)
         .map(|t| {
             let t = t as f64;
             let sway = (t / 9.0).sin() + 0.3 * (t / 3.7).sin();
@@ -298,13 +304,16 @@ fn pct(x: f64) -> String {
     format!("{:.2}", 100.0 * x)
 }
 
+/// A file of the report: path relative to the output directory, contents.
+pub type ReportFile = (String, Vec<u8>);
+
 /// Builds the report; `progress` gets one line per experiment. Returns the Markdown and the
 /// MOTChallenge files (relative path, text) of Table 4.
 pub fn build_report(
     seeds: u64,
     frames: u32,
     mut progress: impl FnMut(&str),
-) -> anyhow::Result<(String, Vec<(String, String)>)> {
+) -> anyhow::Result<(String, Vec<ReportFile>)> {
     let seeds = seeds.max(1);
     let mut md = String::new();
     let mut files = Vec::new();
@@ -389,8 +398,8 @@ pub fn build_report(
     for (name, _, seqs) in scenarios(seeds, frames) {
         progress(&format!("table 4: {name}"));
         for (si, s) in seqs.iter().enumerate() {
-            files.push((format!("mot/{name}-{si}/gt.txt"), gt_text(&s.gt)));
-            files.push((format!("mot/{name}-{si}/det.txt"), gt_text(&s.det)));
+            files.push((format!("mot/{name}-{si}/gt.txt"), gt_text(&s.gt).into_bytes()));
+            files.push((format!("mot/{name}-{si}/det.txt"), gt_text(&s.det).into_bytes()));
         }
         for p in presets {
             for iou_only in [true, false] {
@@ -399,7 +408,10 @@ pub fn build_report(
                 let method = format!("{p}, {}", if iou_only { "IoU only" } else { "fusion" });
                 for (si, r) in results.iter().enumerate() {
                     let tag = format!("{p}-{}", if iou_only { "iou" } else { "fusion" });
-                    files.push((format!("mot/{name}-{si}/{tag}.txt"), format_results(r)));
+                    files.push((
+                        format!("mot/{name}-{si}/{tag}.txt"),
+                        format_results(r).into_bytes(),
+                    ));
                 }
                 writeln!(
                     md,
@@ -459,6 +471,79 @@ pub fn build_report(
             r[(0, 0)]
         )?;
     }
+
+    // Figures 10 and 11.
+    let png = |img: image::RgbImage| -> anyhow::Result<Vec<u8>> {
+        let mut out = std::io::Cursor::new(Vec::new());
+        img.write_to(&mut out, image::ImageFormat::Png)?;
+        Ok(out.into_inner())
+    };
+    let obs_x: Vec<f64> = tracks[0].iter().map(|p| p[0]).collect();
+    let mut filtered_x = Vec::new();
+    for (q, _, _) in PAPER_TABLE5 {
+        let f = kalman_filtered(
+            &tracks[0],
+            &(nalgebra::Matrix4::identity() * q),
+            &(nalgebra::Matrix2::identity() * 10.0),
+        );
+        filtered_x.push(f.iter().map(|p| p[0]).collect::<Vec<f64>>());
+    }
+    let panels: Vec<Vec<Series<'_>>> = filtered_x
+        .iter()
+        .enumerate()
+        .map(|(i, f)| {
+            vec![
+                Series {
+                    values: &obs_x,
+                    rgb: GRAY,
+                },
+                Series {
+                    values: f,
+                    rgb: COLOURS[i],
+                },
+            ]
+        })
+        .collect();
+    files.push(("figure10.png".into(), png(render(&panels, 720, 120))?));
+    let long = breeze_track_frames(0, 300);
+    let f11 = kalman_filtered(
+        &long,
+        &(nalgebra::Matrix4::identity() * 0.01),
+        &nalgebra::Matrix2::identity(),
+    );
+    let (ox, oy): (Vec<f64>, Vec<f64>) = long.iter().map(|p| (p[0], p[1])).unzip();
+    let (fx, fy): (Vec<f64>, Vec<f64>) = f11.iter().map(|p| (p[0], p[1])).unzip();
+    let panels = vec![
+        vec![
+            Series {
+                values: &ox,
+                rgb: GRAY,
+            },
+            Series {
+                values: &fx,
+                rgb: COLOURS[1],
+            },
+        ],
+        vec![
+            Series {
+                values: &oy,
+                rgb: GRAY,
+            },
+            Series {
+                values: &fy,
+                rgb: COLOURS[1],
+            },
+        ],
+    ];
+    files.push(("figure11.png".into(), png(render(&panels, 720, 160))?));
+    writeln!(
+        md,
+        "\n![Figure 10](figure10.png)\n\n*Figure 10 (`figure10.png`)*: the x coordinate of the 60-frame \
+         track (gray) and its Kalman estimate for q = 0.001, 0.01, 0.1, 1, 10 (top to bottom; R = 10 \
+         I2), each panel scaled to its data.\n\n![Figure 11](figure11.png)\n\n*Figure 11 \
+         (`figure11.png`)*: x (top) and y (bottom) over 300 frames, observed (gray) and filtered with \
+         Q = 0.01 I4, R = I2 (red)."
+    )?;
 
     // The 3D stage.
     writeln!(
@@ -528,7 +613,7 @@ pub fn run_eval_tracking(args: &EvalTrackingArgs) -> anyhow::Result<()> {
         if let Some(dir) = path.parent() {
             std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
         }
-        write_file(&path, text)?;
+        std::fs::write(&path, text).with_context(|| format!("writing {}", path.display()))?;
     }
     let report = args.out.join("report.md");
     write_file(&report, &md)?;
