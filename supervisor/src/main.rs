@@ -42,6 +42,10 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// End-effector bring-up: status, open MM, close, release, stop, ping, reset.
+    Effector(pepper_hwio::cli::EffectorArgs),
+    /// Arm bring-up: status, home, stop, reset, move X Y Z [RX RY RZ].
+    Arm(pepper_hwio::cli::ArmArgs),
     /// Track MOTChallenge detections offline (image plane), writing MOTChallenge results.
     Track(pepper_tracking::TrackArgs),
     /// The paper's experiments, regenerated as a report.
@@ -58,20 +62,57 @@ enum Command {
         #[arg(long, default_value_t = 10.0)]
         seconds: f64,
     },
+    /// Fault test: kill stages at random moments (seeded) and print restart and arm-stop times,
+    /// duplicate picks and lost harvest records.
+    Chaos {
+        #[arg(long, default_value = DEFAULT_CONFIG_PATH)]
+        config: PathBuf,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// How many blows (SIGKILLs, one SIGSTOP, the sim world when it is in the graph).
+        #[arg(long, default_value_t = 10)]
+        kills: u32,
+        /// Quiet time between recovering from one blow and the next: min and max, ms.
+        #[arg(long, default_value_t = 500)]
+        min_gap_ms: u64,
+        #[arg(long, default_value_t = 3000)]
+        max_gap_ms: u64,
+        /// How long a stage may take to be healthy again, s.
+        #[arg(long, default_value_t = 60)]
+        recover_timeout_s: u64,
+        #[arg(long)]
+        json: bool,
+    },
     /// Configuration tools.
     Config {
         #[command(subcommand)]
         command: ConfigCommand,
     },
+    /// Print the harvest log: one run's attempts as CSV or JSON (docs/planning.md).
+    Log(pepper_planning::log_cli::LogArgs),
+    /// Calibration tools.
+    Calibrate {
+        #[command(subcommand)]
+        command: CalibrateCommand,
+    },
+    /// The simulated field: detection datasets, tracking sequences, snapshots.
+    Sim {
+        #[command(subcommand)]
+        command: pepper_sim::cli::SimCommand,
+    },
 }
 
 #[derive(Subcommand)]
-enum EvalCommand {
-    /// Tracking: the paper's Tables 3-6 and the 3D stage on synthetic sequences.
-    Tracking(pepper_tracking::EvalTrackingArgs),
+enum CalibrateCommand {
+    /// Eye-in-hand calibration (tool_T_camera) from pose pairs in OpenCV's names.
+    HandEye(pepper_planning::hand_eye::HandEyeArgs),
+    /// Write simulated pose pairs whose truth is a config's planning.tool_T_camera.
+    Simulate(pepper_planning::hand_eye_sim::CalibrateSimArgs),
+    /// Drive the (emulated) FR5 through calibration poses and record pose pairs.
+    Collect(pepper_planning::hand_eye_collect::CollectArgs),
 }
 
-/// Runs an offline tool: its error goes to stderr and the exit status is 1.
+/// Runs a tool command: prints its error and exits 1 on failure.
 fn tool(result: anyhow::Result<()>) -> ExitCode {
     match result {
         Ok(()) => ExitCode::SUCCESS,
@@ -80,6 +121,12 @@ fn tool(result: anyhow::Result<()>) -> ExitCode {
             ExitCode::FAILURE
         }
     }
+}
+
+#[derive(Subcommand)]
+enum EvalCommand {
+    /// Tracking: the paper's Tables 3-6 and the 3D stage on synthetic sequences.
+    Tracking(pepper_tracking::EvalTrackingArgs),
 }
 
 #[derive(Subcommand)]
@@ -102,6 +149,18 @@ fn main() -> ExitCode {
     pepper_shared_types::stage::init_stage_logging();
     let cli = Cli::parse();
     match cli.command {
+        Command::Effector(args) => pepper_hwio::cli::run(Ok(&args)),
+        Command::Arm(args) => pepper_hwio::cli::run(Err(&args)),
+        Command::Log(args) => tool(pepper_planning::log_cli::run_log(&args)),
+        Command::Calibrate {
+            command: CalibrateCommand::HandEye(args),
+        } => tool(pepper_planning::hand_eye::run_hand_eye(&args).map(|_| ())),
+        Command::Calibrate {
+            command: CalibrateCommand::Simulate(args),
+        } => tool(pepper_planning::hand_eye_sim::run_calibrate_sim(&args)),
+        Command::Calibrate {
+            command: CalibrateCommand::Collect(args),
+        } => tool(pepper_planning::hand_eye_collect::run_collect(&args).map(|_| ())),
         Command::Track(args) => tool(pepper_tracking::run_track(&args)),
         Command::Eval {
             command: EvalCommand::Tracking(args),
@@ -175,6 +234,55 @@ fn main() -> ExitCode {
                 }
             }
         }
+        Command::Chaos {
+            config,
+            seed,
+            kills,
+            min_gap_ms,
+            max_gap_ms,
+            recover_timeout_s,
+            json,
+        } => {
+            let Some(cfg) = load_config(&config) else {
+                return ExitCode::from(2);
+            };
+            let opts = pepper_supervisor::chaos::ChaosOptions {
+                config_path: config,
+                seed,
+                kills,
+                min_gap: Duration::from_millis(min_gap_ms.min(max_gap_ms)),
+                max_gap: Duration::from_millis(max_gap_ms),
+                recover_timeout: Duration::from_secs(recover_timeout_s.max(1)),
+            };
+            match pepper_supervisor::chaos::run_chaos(&cfg, &opts) {
+                Ok(report) => {
+                    if json {
+                        println!("{}", report.json());
+                    } else {
+                        report.print();
+                    }
+                    let bad = report.not_recovered() > 0
+                        || report.duplicate_picks.unwrap_or(0) > 0
+                        || report.lost_records.unwrap_or(0) > 0;
+                    if bad {
+                        ExitCode::FAILURE
+                    } else {
+                        ExitCode::SUCCESS
+                    }
+                }
+                Err(e) => {
+                    eprintln!("{e:#}");
+                    ExitCode::FAILURE
+                }
+            }
+        }
+        Command::Sim { command } => match pepper_sim::cli::run_sim_command(command) {
+            Ok(()) => ExitCode::SUCCESS,
+            Err(e) => {
+                eprintln!("pepper sim: {e:#}");
+                ExitCode::FAILURE
+            }
+        },
         Command::Run { config, duration_s } => {
             let cfg = match pepper_config::load(&config) {
                 Ok(c) => c,
@@ -191,6 +299,8 @@ fn main() -> ExitCode {
                 }
                 None => None,
             };
+            // The operator page runs beside the supervision loop; it stops when `pepper run` ends.
+            let _page = pepper_supervisor::operator::start(&cfg);
             match run(
                 &cfg,
                 &RunOptions {

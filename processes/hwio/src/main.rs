@@ -44,6 +44,7 @@ fn run(config: &pepper_config::Config) -> anyhow::Result<()> {
     let mut in_flight = None;
     let mut next_state = Instant::now();
     let mut outcome_counts = [0u64; 4];
+    let mut last_safety: Option<SafetyCommand> = None;
     let result = loop {
         if node.wait(Duration::ZERO).is_err() {
             log::info!("termination requested");
@@ -51,13 +52,20 @@ fn run(config: &pepper_config::Config) -> anyhow::Result<()> {
         }
         runtime.tick();
         // Sleeps until the next arm-state publication, waking at once for a safety command.
-        safety.wait(next_state.saturating_duration_since(Instant::now()).min(period))?;
+        // (At least 1 ms: a zero timeout on the listener's socket means wait forever.)
+        let nap = next_state.saturating_duration_since(Instant::now()).min(period);
+        safety.wait(nap.max(Duration::from_millis(1)))?;
         while let Some(cmd) = safety.receive()? {
             runtime.count_in();
             if let Err(r) = cmd.validate() {
                 runtime.reject("safety command", r);
                 continue;
             }
+            // The topic's history can hand a new subscriber the same sample twice.
+            if last_safety == Some(cmd) {
+                continue;
+            }
+            last_safety = Some(cmd);
             if cmd.kind == SafetyCommandKind::SafeStop as u32 {
                 hw.safe_stop();
                 log::warn!("safety stop (command {})", cmd.sequence);
@@ -111,7 +119,10 @@ fn run(config: &pepper_config::Config) -> anyhow::Result<()> {
                 Event::Stopped(Err(e)) => log::error!("{e}"),
                 Event::Resumed => log::info!("back at the initial pose; accepting picks"),
                 Event::ResumeFailed(why) => log::error!("resume failed, still stopped: {why}"),
-                Event::Fatal(why) => fatal = Some(why),
+                // The first reason is the real one (the worker ends right after it).
+                Event::Fatal(why) => {
+                    fatal.get_or_insert(why);
+                }
             }
         }
         runtime.custom = outcome_counts;

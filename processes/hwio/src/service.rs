@@ -40,6 +40,8 @@ pub struct HwioSettings {
     pub recovery_speed_percent: f64,
     /// Unreachable this long = lost link.
     pub link_loss: Duration,
+    /// At start: how long to wait for the controller and the board.
+    pub connect_timeout: Duration,
     /// Housekeeping (fault code, board heartbeat) while idle.
     pub idle_poll: Duration,
 }
@@ -59,6 +61,7 @@ impl HwioSettings {
             pick,
             recovery_speed_percent: c.arm.recovery_speed_percent,
             link_loss: Duration::from_millis(c.arm.link_loss_ms),
+            connect_timeout: Duration::from_millis(c.arm.connect_timeout_ms),
             idle_poll: Duration::from_millis(100),
         }
     }
@@ -152,41 +155,49 @@ pub enum NotAccepted {
 }
 
 impl Hwio {
-    /// Opens the board's serial device and starts the worker, which connects to the
-    /// controller and reports [`Event::Ready`] or [`Event::Fatal`].
-    pub fn start(s: HwioSettings) -> Result<Self, EffectorError> {
-        let link = EffectorLink::open_serial(
-            &s.effector.device,
-            s.effector.baud,
-            LinkTimeouts::from_config(&s.effector),
-            s.effector.max_width_mm,
-        )?;
+    /// Starts the worker, which opens the board's serial device, connects to the controller
+    /// and reports [`Event::Ready`] or [`Event::Fatal`].
+    pub fn start(s: HwioSettings) -> Result<Self, std::io::Error> {
         let arm = Fr5::new(&s.fr5);
         let stream = arm.stream().view();
         let (jobs_tx, jobs_rx) = channel();
-        let (events_tx, events_rx) = channel();
+        let (events_tx, events_rx) = channel::<Event>();
         let abort = Arc::new(AtomicBool::new(false));
         let stop_generation = Arc::new(AtomicU64::new(0));
         let status = Arc::new(Status::default());
-        let mut worker = Worker {
-            cycle: PickCycle::new(s.geometry.clone(), s.pick.clone()),
-            settings: s,
-            arm,
-            link,
-            jobs: jobs_rx,
-            events: events_tx,
-            abort: abort.clone(),
-            stop_generation: stop_generation.clone(),
-            status: status.clone(),
-            safe_stopped: false,
-            controller_bad_since: None,
-            board_bad_since: None,
-            last_poll: Instant::now(),
+        let (abort2, generation2, status2) = (abort.clone(), stop_generation.clone(), status.clone());
+        let body = move || {
+            // The device may appear a little after us (the simulator links its pty at start).
+            let link = match open_board(&s.effector, s.connect_timeout) {
+                Ok(l) => l,
+                Err(e) => {
+                    let _ = events_tx.send(Event::Fatal(format!(
+                        "end-effector board {}: {e}",
+                        s.effector.device
+                    )));
+                    return;
+                }
+            };
+            Worker {
+                cycle: PickCycle::new(s.geometry.clone(), s.pick.clone()),
+                settings: s,
+                arm,
+                link,
+                jobs: jobs_rx,
+                events: events_tx,
+                abort: abort2,
+                stop_generation: generation2,
+                status: status2,
+                safe_stopped: false,
+                controller_bad_since: None,
+                board_bad_since: None,
+                last_poll: Instant::now(),
+            }
+            .run()
         };
         let thread = std::thread::Builder::new()
             .name("hwio-worker".into())
-            .spawn(move || worker.run())
-            .map_err(EffectorError::Io)?;
+            .spawn(body)?;
         Ok(Self {
             jobs: Some(jobs_tx),
             events: events_rx,
@@ -290,7 +301,11 @@ impl Hwio {
         } else {
             pepper_shared_types::IDENTITY_TRANSFORM
         };
-        let phase = PickPhase::from_u32(st.phase.load(Ordering::SeqCst)).unwrap_or(PickPhase::SafeStop);
+        let mut phase = PickPhase::from_u32(st.phase.load(Ordering::SeqCst)).unwrap_or(PickPhase::SafeStop);
+        if phase == PickPhase::Idle && self.is_safe_stopped() {
+            // The stop is in force from the moment it arrived, before the worker reports it.
+            phase = PickPhase::SafeStop;
+        }
         ArmState {
             format_version: FORMAT_VERSION,
             flags,
@@ -323,6 +338,18 @@ impl Hwio {
             } else {
                 log::warn!("the hardware worker did not stop within {grace:?}");
             }
+        }
+    }
+}
+
+/// Opens the board's serial device, retrying while it does not exist yet.
+fn open_board(c: &pepper_config::EffectorConfig, wait: Duration) -> Result<Serial, EffectorError> {
+    let end = Instant::now() + wait;
+    loop {
+        match EffectorLink::open_serial(&c.device, c.baud, LinkTimeouts::from_config(c), c.max_width_mm) {
+            Ok(l) => return Ok(l),
+            Err(e) if Instant::now() >= end => return Err(e),
+            Err(_) => std::thread::sleep(Duration::from_millis(100)),
         }
     }
 }
@@ -466,8 +493,10 @@ impl Worker {
                 Ok(Job::Resume(generation)) => self.resume(generation),
                 Err(RecvTimeoutError::Timeout) => {}
                 Err(RecvTimeoutError::Disconnected) => {
-                    // The process is stopping: leave the arm stopped.
-                    if self.abort.load(Ordering::SeqCst) {
+                    // The process is stopping: leave the arm stopped (once is enough: a
+                    // controller that went away with the graph would make a second stop wait
+                    // out its timeouts).
+                    if self.abort.load(Ordering::SeqCst) && !self.safe_stopped {
                         let _ = self.safe_stop();
                     }
                     return;
@@ -486,7 +515,7 @@ impl Worker {
     /// Waits for the state stream and a first answer from both ends.
     fn connect(&mut self) -> Result<(), String> {
         let s = &self.settings.fr5;
-        let wait = self.settings.link_loss.max(Duration::from_secs(5));
+        let wait = self.settings.connect_timeout;
         if !self.arm.stream().wait_fresh(wait) {
             return Err(format!(
                 "FR5 controller {}:{}: no valid state frame within {wait:?} ({})",
@@ -526,12 +555,13 @@ impl Worker {
     }
 
     fn fatal(&mut self, why: String) {
-        // Best effort: a controller that answers again gets the stop, the board too.
-        if let Err(e) = self.safe_stop() {
-            log::warn!("{e}");
-        }
+        // Best effort: whichever end still answers gets its stop.
+        let stopped = match self.safe_stop() {
+            Ok(()) => "arm StopMotion and end-effector STOP sent".to_string(),
+            Err(e) => e,
+        };
         self.status.set_phase(PickPhase::SafeStop);
-        self.emit(Event::Fatal(why));
+        self.emit(Event::Fatal(format!("{why}; {stopped}")));
     }
 
     fn safe_stop(&mut self) -> Result<(), String> {
