@@ -488,9 +488,12 @@ impl ChaosReport {
     pub fn restart_times(&self) -> Vec<Duration> {
         self.rounds.iter().filter_map(|r| r.restart).collect()
     }
+    /// Kill to arm stop, without the rounds that killed the simulated world: its controller
+    /// went with it, there is no arm left to stop.
     pub fn stop_times(&self) -> Vec<Duration> {
         self.rounds
             .iter()
+            .filter(|r| r.stage != StageId::Sim)
             .filter_map(|r| r.arm_stop)
             .filter(|(_, p)| *p != StopPath::NoArm)
             .map(|(d, _)| d)

@@ -9,7 +9,8 @@ use pepper_config::Config;
 use pepper_shared_types::ipc::{IpcError, MessagePublisher, MessageSubscriber, Svc};
 use pepper_shared_types::time::monotonic_ns;
 use pepper_shared_types::{
-    ArmState, PickPhase, SafetyCommand, SafetyCommandKind, StageId, ARM_FLAG_PICK_IN_PROGRESS, FORMAT_VERSION,
+    ArmState, PickPhase, SafetyCommand, SafetyCommandKind, StageId, ARM_FLAG_CONNECTED, ARM_FLAG_EFFECTOR_OK,
+    ARM_FLAG_FAULTED, ARM_FLAG_PICK_IN_PROGRESS, ARM_FLAG_STREAM_FRESH, FORMAT_VERSION,
 };
 use std::sync::mpsc::{channel, Receiver, TryRecvError};
 use std::time::{Duration, Instant};
@@ -49,6 +50,16 @@ pub fn pick_in_progress(arm: &ArmState) -> bool {
 pub fn arm_busy(arm: &ArmState) -> bool {
     pick_in_progress(arm) || PickPhase::from_u32(arm.phase) != Some(PickPhase::Idle)
 }
+
+/// hwio reports its hardware fit to move: controller connected, state stream fresh, end-effector
+/// link up, no controller fault.
+pub fn hardware_ready(arm: &ArmState) -> bool {
+    let want = ARM_FLAG_CONNECTED | ARM_FLAG_STREAM_FRESH | ARM_FLAG_EFFECTOR_OK;
+    arm.flags & want == want && arm.flags & ARM_FLAG_FAULTED == 0
+}
+
+/// An arm state older than this says nothing about the hardware now.
+const ARM_STATE_FRESH: Duration = Duration::from_secs(1);
 
 /// The rule: does this failure put the arm into the safe state? (`arm_busy`: a pick in
 /// progress, or the arm anywhere but idle at home.)
@@ -177,6 +188,16 @@ impl SafeState {
         self.latest_arm.as_ref().is_some_and(|(a, _)| pick_in_progress(a))
     }
 
+    /// With hwio in the graph: a fresh arm state says its hardware is fit to move. Resume waits
+    /// for this too (a restarted simulated world brings a new board the old link cannot use).
+    fn hardware_ok(&self, now: Instant) -> bool {
+        !self.hwio_supervised
+            || self
+                .latest_arm
+                .as_ref()
+                .is_some_and(|(a, at)| now.duration_since(*at) <= ARM_STATE_FRESH && hardware_ready(a))
+    }
+
     /// Whether the newest arm state says the arm is not simply waiting at home.
     pub fn arm_busy(&self) -> bool {
         self.latest_arm.as_ref().is_some_and(|(a, _)| arm_busy(a))
@@ -286,7 +307,7 @@ impl SafeState {
                 Err(TryRecvError::Disconnected) => self.direct = None,
             }
         }
-        if !all_healthy {
+        if !all_healthy || (self.active.is_some() && !self.hardware_ok(now)) {
             self.healthy_since = None;
             return events;
         }
@@ -345,6 +366,27 @@ mod tests {
         assert!(arm_busy(&arm(PickPhase::ReturnHome, 0, 0)));
         assert!(arm_busy(&arm(PickPhase::SafeStop, 0, 0)));
         assert!(!arm_busy(&arm(PickPhase::Idle, 0, 0)));
+    }
+
+    #[test]
+    fn hardware_ready_needs_connection_stream_board_and_no_fault() {
+        let all = ARM_FLAG_CONNECTED | ARM_FLAG_STREAM_FRESH | ARM_FLAG_EFFECTOR_OK;
+        assert!(hardware_ready(&arm(PickPhase::SafeStop, 0, all)));
+        assert!(!hardware_ready(&arm(
+            PickPhase::SafeStop,
+            0,
+            all & !ARM_FLAG_EFFECTOR_OK
+        )));
+        assert!(!hardware_ready(&arm(
+            PickPhase::SafeStop,
+            0,
+            all & !ARM_FLAG_STREAM_FRESH
+        )));
+        assert!(!hardware_ready(&arm(
+            PickPhase::SafeStop,
+            0,
+            all | ARM_FLAG_FAULTED
+        )));
     }
 
     #[test]

@@ -10,8 +10,8 @@ use pepper_shared_types::ipc::{create_node, MessagePublisher, MessageSubscriber}
 use pepper_shared_types::stage::{init_stage_logging, StageRuntime};
 use pepper_shared_types::time::monotonic_ns;
 use pepper_shared_types::{
-    ArmState, PickPhase, SafetyCommand, SafetyCommandKind, StageId, ARM_FLAG_CONNECTED,
-    ARM_FLAG_PICK_IN_PROGRESS, FORMAT_VERSION,
+    ArmState, PickPhase, SafetyCommand, SafetyCommandKind, StageId, ARM_FLAG_CONNECTED, ARM_FLAG_EFFECTOR_OK,
+    ARM_FLAG_PICK_IN_PROGRESS, ARM_FLAG_STREAM_FRESH, FORMAT_VERSION,
 };
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -100,7 +100,7 @@ fn run() -> anyhow::Result<()> {
         state.format_version = FORMAT_VERSION;
         state.time_ns = monotonic_ns();
         state.base_T_tool = identity;
-        state.flags = ARM_FLAG_CONNECTED;
+        state.flags = ARM_FLAG_CONNECTED | ARM_FLAG_STREAM_FRESH | ARM_FLAG_EFFECTOR_OK;
         (state.phase, state.pick_request_id) = match (safe_stopped, picking) {
             (true, _) => (PickPhase::SafeStop as u32, 0),
             (false, true) => {
