@@ -118,3 +118,91 @@ resume_settle_ms = 300
     }
     assert!(status.success(), "pepper chaos failed: {v}");
 }
+
+/// With the simulated world in the graph (it hosts both emulators), chaos also kills the world:
+/// the hardware disappears and comes back, and every stage recovers.
+#[test]
+fn chaos_with_the_simulated_world_in_the_graph() {
+    if !has_binary("sim") || !has_binary("hwio") || !has_binary("planning") {
+        eprintln!("pepper-sim / pepper-hwio / pepper-planning not built: skipped");
+        return;
+    }
+    let free_port = || {
+        std::net::TcpListener::bind("127.0.0.1:0")
+            .and_then(|l| l.local_addr())
+            .map(|a| a.port())
+            .expect("free port")
+    };
+    let (rpc, state) = (free_port(), free_port());
+    let ns = unique_namespace("chaossim");
+    let dir = write_config("chaossim", "").with_file_name("");
+    let toml = format!(
+        r#"
+[ipc]
+namespace = "{ns}"
+[camera]
+backend = "sim"
+width = 424
+height = 240
+fps = 15
+[arm]
+controller_host = "127.0.0.1"
+rpc_port = {rpc}
+state_port = {state}
+[effector]
+device = "{dev}"
+[planning]
+harvest_log_path = "{log}"
+[sim]
+time_scale = 4.0
+[supervisor]
+stages = ["sim", "capture", "planning", "hwio", "probe"]
+heartbeat_deadline_ms = 1500
+restart_backoff_max_ms = 1000
+max_restarts = 100
+"#,
+        dev = dir.join("effector").display(),
+        log = dir.join("harvest.sqlite").display(),
+    );
+    let cfg = write_config("chaossim", &toml);
+    let cfg_s = path_str(&cfg);
+    let mut chaos = Spawned::new(
+        &bin_dir().join("pepper"),
+        &[
+            "chaos",
+            "--config",
+            &cfg_s,
+            "--seed",
+            "5",
+            "--kills",
+            "6",
+            "--min-gap-ms",
+            "300",
+            "--max-gap-ms",
+            "1000",
+            "--json",
+        ],
+        &repo_root(),
+    );
+    let status = chaos.wait_exit(Duration::from_secs(600));
+    chaos.drain(Duration::from_secs(5));
+    let line = chaos
+        .seen
+        .iter()
+        .find(|l| l.starts_with('{'))
+        .unwrap_or_else(|| panic!("no JSON report (exit {status})"))
+        .clone();
+    let v: serde_json::Value = serde_json::from_str(&line).expect("json");
+    eprintln!("chaos report: {v}");
+    assert_eq!(v["not_recovered"], 0, "every stage came back");
+    let rounds = v["rounds"].as_array().expect("rounds");
+    assert!(rounds.iter().any(|r| r["stage"] == "sim"), "the world was killed");
+    for r in rounds {
+        if matches!(r["stage"].as_str(), Some("hwio" | "planning" | "sim")) || r["signal"] == "SIGSTOP" {
+            assert_eq!(r["stop_issued"], true, "no safe stop for {r}");
+        }
+    }
+    assert_eq!(v["lost_records"], 0);
+    assert_eq!(v["harvest_log_integrity"], "ok");
+    assert!(status.success(), "pepper chaos failed: {v}");
+}
