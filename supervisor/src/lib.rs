@@ -4,6 +4,7 @@
 pub mod chaos;
 pub mod child;
 pub mod observe;
+pub mod operator;
 pub mod safety;
 pub mod supervise;
 pub mod systemd;
