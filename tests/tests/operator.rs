@@ -256,7 +256,7 @@ fn handoff_latency_with_and_without_a_viewer() {
                                 n += 1;
                             }
                         }
-                        if i % 2 == 0 {
+                        if i.is_multiple_of(2) {
                             let _ = request(&addr, "GET", "/api/state", None);
                         }
                         i += 1;

@@ -55,6 +55,11 @@ const LOG_PERIOD: Duration = Duration::from_secs(1);
 const LOG_ROWS: usize = 25;
 /// How long an action waits for the IPC thread.
 const ACTION_TIMEOUT: Duration = Duration::from_secs(3);
+/// The IPC thread waits this long before opening its node: the supervisor's own start (dead-node
+/// cleanup, its node, the heartbeat services) goes first.
+const STARTUP_DELAY: Duration = Duration::from_secs(1);
+/// Pause before the IPC thread tries again after a failure.
+const RETRY_DELAY: Duration = Duration::from_secs(2);
 /// JPEG quality of the live images.
 const JPEG_QUALITY: u8 = 75;
 
@@ -150,11 +155,8 @@ pub fn start(config: &Config) -> Option<OperatorPage> {
     let s = shared.clone();
     match std::thread::Builder::new()
         .name("operator-ipc".into())
-        .spawn(move || {
-            if let Err(e) = ipc_loop(&cfg, &s, &rx) {
-                log::error!("operator page: pipeline data unavailable: {e:#}");
-            }
-        }) {
+        .spawn(move || ipc_thread(&cfg, &s, &rx))
+    {
         Ok(t) => threads.push(t),
         Err(e) => {
             log::warn!("operator page off: {e}");
@@ -182,6 +184,32 @@ pub fn start(config: &Config) -> Option<OperatorPage> {
         shared,
         threads,
     })
+}
+
+/// Lets the supervisor set up its node and services first (the page is started just before
+/// it), then runs the IPC loop, starting it again after a failure: opening a service while a
+/// stage creates it can fail, and the page must come back by itself.
+fn ipc_thread(config: &Config, shared: &Shared, actions: &Receiver<ActionCall>) {
+    let pause = |d: Duration| {
+        let end = Instant::now() + d;
+        while Instant::now() < end && !shared.stop.load(Ordering::SeqCst) {
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    };
+    pause(STARTUP_DELAY);
+    let mut failures = 0u64;
+    while !shared.stop.load(Ordering::SeqCst) {
+        match ipc_loop(config, shared, actions) {
+            Ok(()) => break,
+            Err(e) => {
+                failures += 1;
+                if failures.is_power_of_two() {
+                    log::warn!("operator page: pipeline data unavailable ({failures} tries): {e:#}");
+                }
+                pause(RETRY_DELAY);
+            }
+        }
+    }
 }
 
 fn accept_loop(listener: &TcpListener, shared: &Arc<Shared>) {
