@@ -19,8 +19,8 @@ if [ ! -d tools/browser-test/node_modules/playwright-core ]; then
 fi
 bin="${PEPPER_BIN_DIR:-}"
 if [ -z "$bin" ]; then
-    echo "browser-test: building pepper, pepper-capture, pepper-probe"
-    cargo build -q -p pepper-supervisor -p pepper-capture -p pepper-probe --bins
+    echo "browser-test: building pepper and the stage binaries"
+    cargo build -q -p pepper-supervisor -p pepper-capture -p pepper-probe -p pepper-sim -p pepper-hwio --bins
     bin="$CARGO_TARGET_DIR/debug"
 fi
 timeout 300 node tools/browser-test/test.mjs "$bin/pepper" "$out"

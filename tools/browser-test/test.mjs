@@ -8,6 +8,7 @@ import { mkdtempSync, writeFileSync, mkdirSync, rmSync } from "node:fs";
 import { tmpdir } from "node:os";
 import { join } from "node:path";
 import { createInterface } from "node:readline";
+import { createServer } from "node:net";
 
 const [pepper, outDir, givenConfig] = process.argv.slice(2);
 if (!pepper || !outDir) {
@@ -18,10 +19,42 @@ mkdirSync(outDir, { recursive: true });
 const TOKEN = "browser-test-token-" + process.pid;
 const work = mkdtempSync(join(tmpdir(), "pepper-browser-"));
 const config = givenConfig ?? join(work, "config.toml");
+// "sim" (default): the simulated world and hwio behind the emulators, so that stop is checked
+// in the emulated arm; "capture": capture + probe only (no arm).
+const graph = process.env.PEPPER_BROWSER_GRAPH ?? "sim";
+const freePort = () => new Promise((resolve) => {
+  const srv = createServer();
+  srv.listen(0, "127.0.0.1", () => { const p = srv.address().port; srv.close(() => resolve(p)); });
+});
 if (!givenConfig) {
-  writeFileSync(config, `
+  const common = `
 [ipc]
 namespace = "browser${process.pid}"
+[operator]
+address = "127.0.0.1:0"
+token = "${TOKEN}"
+image_width_px = 640
+`;
+  const sim = `
+[camera]
+backend = "sim"
+width = 640
+height = 360
+fps = 10
+[arm]
+controller_host = "127.0.0.1"
+rpc_port = ${await freePort()}
+state_port = ${await freePort()}
+[effector]
+device = "${join(work, "effector")}"
+[sim]
+time_scale = 8.0
+[supervisor]
+stages = ["sim", "capture", "hwio", "probe"]
+heartbeat_deadline_ms = 10000
+startup_timeout_ms = 90000
+`;
+  const capture = `
 [camera]
 backend = "synthetic"
 width = 640
@@ -30,11 +63,8 @@ fps = 15
 [supervisor]
 stages = ["capture", "probe"]
 heartbeat_deadline_ms = 3000
-[operator]
-address = "127.0.0.1:0"
-token = "${TOKEN}"
-image_width_px = 640
-`);
+`;
+  writeFileSync(config, common + (graph === "sim" ? sim : capture));
 }
 const step = (m) => console.log(`[browser-test] ${m}`);
 const fail = (m) => { throw new Error(m); };
@@ -98,8 +128,11 @@ try {
   await waitLine((l) => l.includes("operator page: SafeStop"), 30_000, "the SafeStop command");
   step(`with token: ${await page.textContent("#action-result")}; mode stopped, SafeStop published`);
   if (lines.some((l) => l.includes("[hwio]"))) {
-    await waitLine((l) => l.includes("[hwio]") && l.includes("safety stop"), 30_000, "hwio's safety stop");
-    step("hwio obeyed the stop");
+    // hwio got the command and the emulated controller and end-effector acknowledged the stop.
+    await waitLine((l) => l.includes("[hwio]") && l.includes("safety stop (command"), 30_000, "hwio's safety stop");
+    await waitLine((l) => l.includes("[hwio]") && l.includes("safe state: arm stopped"), 30_000, "the emulated arm stopped");
+    await page.waitForFunction(() => document.getElementById("phase").textContent === "safe stop", null, { timeout: 30_000 });
+    step("hwio stopped the emulated arm; the page shows the phase 'safe stop'");
   }
   await page.screenshot({ path: join(outDir, "operator-page.png"), fullPage: true });
   step(`screenshot ${join(outDir, "operator-page.png")}`);
@@ -107,6 +140,10 @@ try {
   await page.click("#btn-start");
   await page.waitForFunction(() => document.getElementById("mode").textContent === "running", null, { timeout: 30_000 });
   step("start accepted: running again");
+  if (lines.some((l) => l.includes("[hwio]"))) {
+    await waitLine((l) => l.includes("[hwio]") && l.includes("back at the initial pose"), 90_000, "hwio's resume");
+    step("hwio resumed");
+  }
   step("PASS");
 } catch (e) {
   console.error(`[browser-test] FAIL: ${e.message}`);
