@@ -530,7 +530,8 @@ fn newest<T: pepper_shared_types::ipc::Message>(
 /// Publishes the page's safety commands and remembers their stamps, so that the page can tell
 /// its own commands from the supervisor's when they come back on the service.
 struct Commander {
-    publisher: MessagePublisher<SafetyCommand>,
+    /// None on a read-only page (no token: no action is ever accepted).
+    publisher: Option<MessagePublisher<SafetyCommand>>,
     sequence: u64,
     own: VecDeque<u64>,
 }
@@ -549,9 +550,10 @@ impl Commander {
         if self.own.len() > 16 {
             self.own.pop_front();
         }
-        match self.publisher.publish(&cmd) {
-            Ok(_) => log::warn!("operator page: {kind:?} ({why})"),
-            Err(e) => log::error!("operator page: {kind:?} not published: {e}"),
+        match self.publisher.as_ref().map(|p| p.publish(&cmd)) {
+            Some(Ok(_)) => log::warn!("operator page: {kind:?} ({why})"),
+            Some(Err(e)) => log::error!("operator page: {kind:?} not published: {e}"),
+            None => log::error!("operator page: {kind:?} not published: the page is read-only"),
         }
         inputs
             .safety_log
@@ -572,7 +574,14 @@ fn ipc_loop(config: &Config, shared: &Shared, actions: &Receiver<ActionCall>) ->
     let statuses =
         MessageSubscriber::<SupervisorStatus>::new(&node, &pepper_shared_types::supervisor_status(ns))?;
     let safety_in = MessageSubscriber::<SafetyCommand>::new(&node, &pepper_shared_types::safety(ns))?;
-    let safety_out = MessagePublisher::<SafetyCommand>::new(&node, &pepper_shared_types::safety(ns))?;
+    // A read-only page never publishes, so it takes none of the safety service's publisher slots.
+    let safety_out = match &config.operator.token {
+        Some(_) => Some(MessagePublisher::<SafetyCommand>::new(
+            &node,
+            &pepper_shared_types::safety(ns),
+        )?),
+        None => None,
+    };
     // The newest command in the service's history is an old one, not news.
     let _ = newest(&safety_in, |_| true);
     let mut stats = StatsCollector::new(config)?;
