@@ -227,6 +227,7 @@ def main() -> None:
     ap.add_argument("--epochs", type=int, help="override the preset")
     ap.add_argument("--imgsz", type=int, help="override the preset's training size")
     ap.add_argument("--batch", type=int, help="override the preset")
+    ap.add_argument("--device", default="cpu", help="torch device for training: cpu, or 0 for the first GPU")
     ap.add_argument("--threads", type=int, default=2, help="torch CPU threads (ultralytics would set 1)")
     ap.add_argument("--rect", action="store_true",
                     help="rectangular batches (16:9 frames: ~40%% fewer pixels than square; no mosaic)")
@@ -292,7 +293,7 @@ def main() -> None:
         t0 = time.time()
         model.train(
             data=str(data_yaml),
-            device="cpu",
+            device=args.device,
             workers=0,
             plots=False,
             # False means random weights even for a .pt model; --init passes our own weights.
