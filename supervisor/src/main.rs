@@ -42,16 +42,91 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// End-effector bring-up: status, open MM, close, release, stop, ping, reset.
+    Effector(pepper_hwio::cli::EffectorArgs),
+    /// Arm bring-up: status, home, stop, reset, move X Y Z [RX RY RZ].
+    Arm(pepper_hwio::cli::ArmArgs),
+    /// Track MOTChallenge detections offline (image plane), writing MOTChallenge results.
+    Track(pepper_tracking::TrackArgs),
+    /// The paper's experiments, regenerated as a report.
+    Eval {
+        #[command(subcommand)]
+        command: EvalCommand,
+    },
+    /// Record the live RealSense camera into a .bag (runs `pepper-capture record`).
+    Record {
+        #[arg(long, default_value = DEFAULT_CONFIG_PATH)]
+        config: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long, default_value_t = 10.0)]
+        seconds: f64,
+    },
+    /// Fault test: kill stages at random moments (seeded) and print restart and arm-stop times,
+    /// duplicate picks and lost harvest records.
+    Chaos {
+        #[arg(long, default_value = DEFAULT_CONFIG_PATH)]
+        config: PathBuf,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// How many blows (SIGKILLs, one SIGSTOP, the sim world when it is in the graph).
+        #[arg(long, default_value_t = 10)]
+        kills: u32,
+        /// Quiet time between recovering from one blow and the next: min and max, ms.
+        #[arg(long, default_value_t = 500)]
+        min_gap_ms: u64,
+        #[arg(long, default_value_t = 3000)]
+        max_gap_ms: u64,
+        /// How long a stage may take to be healthy again, s.
+        #[arg(long, default_value_t = 60)]
+        recover_timeout_s: u64,
+        #[arg(long)]
+        json: bool,
+    },
     /// Configuration tools.
     Config {
         #[command(subcommand)]
         command: ConfigCommand,
+    },
+    /// Print the harvest log: one run's attempts as CSV or JSON (docs/planning.md).
+    Log(pepper_planning::log_cli::LogArgs),
+    /// Calibration tools.
+    Calibrate {
+        #[command(subcommand)]
+        command: CalibrateCommand,
     },
     /// The simulated field: detection datasets, tracking sequences, snapshots.
     Sim {
         #[command(subcommand)]
         command: pepper_sim::cli::SimCommand,
     },
+}
+
+#[derive(Subcommand)]
+enum CalibrateCommand {
+    /// Eye-in-hand calibration (tool_T_camera) from pose pairs in OpenCV's names.
+    HandEye(pepper_planning::hand_eye::HandEyeArgs),
+    /// Write simulated pose pairs whose truth is a config's planning.tool_T_camera.
+    Simulate(pepper_planning::hand_eye_sim::CalibrateSimArgs),
+    /// Drive the (emulated) FR5 through calibration poses and record pose pairs.
+    Collect(pepper_planning::hand_eye_collect::CollectArgs),
+}
+
+/// Runs a tool command: prints its error and exits 1 on failure.
+fn tool(result: anyhow::Result<()>) -> ExitCode {
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("{e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+#[derive(Subcommand)]
+enum EvalCommand {
+    /// Tracking: the paper's Tables 3-6 and the 3D stage on synthetic sequences.
+    Tracking(pepper_tracking::EvalTrackingArgs),
 }
 
 #[derive(Subcommand)]
@@ -74,6 +149,48 @@ fn main() -> ExitCode {
     pepper_shared_types::stage::init_stage_logging();
     let cli = Cli::parse();
     match cli.command {
+        Command::Effector(args) => pepper_hwio::cli::run(Ok(&args)),
+        Command::Arm(args) => pepper_hwio::cli::run(Err(&args)),
+        Command::Log(args) => tool(pepper_planning::log_cli::run_log(&args)),
+        Command::Calibrate {
+            command: CalibrateCommand::HandEye(args),
+        } => tool(pepper_planning::hand_eye::run_hand_eye(&args).map(|_| ())),
+        Command::Calibrate {
+            command: CalibrateCommand::Simulate(args),
+        } => tool(pepper_planning::hand_eye_sim::run_calibrate_sim(&args)),
+        Command::Calibrate {
+            command: CalibrateCommand::Collect(args),
+        } => tool(pepper_planning::hand_eye_collect::run_collect(&args).map(|_| ())),
+        Command::Track(args) => tool(pepper_tracking::run_track(&args)),
+        Command::Eval {
+            command: EvalCommand::Tracking(args),
+        } => tool(pepper_tracking::run_eval_tracking(&args)),
+        Command::Record { config, out, seconds } => {
+            let capture = match pepper_supervisor::child::stage_binary("capture") {
+                Ok(p) => p,
+                Err(e) => {
+                    eprintln!("{e}");
+                    return ExitCode::FAILURE;
+                }
+            };
+            let status = std::process::Command::new(capture)
+                .arg("--config")
+                .arg(&config)
+                .arg("record")
+                .arg("--out")
+                .arg(&out)
+                .arg("--seconds")
+                .arg(seconds.to_string())
+                .status();
+            match status {
+                Ok(s) if s.success() => ExitCode::SUCCESS,
+                Ok(_) => ExitCode::FAILURE,
+                Err(e) => {
+                    eprintln!("cannot run pepper-capture: {e}");
+                    ExitCode::FAILURE
+                }
+            }
+        }
         Command::Config {
             command: ConfigCommand::Check { file },
         } => match pepper_config::load(&file) {
@@ -117,6 +234,48 @@ fn main() -> ExitCode {
                 }
             }
         }
+        Command::Chaos {
+            config,
+            seed,
+            kills,
+            min_gap_ms,
+            max_gap_ms,
+            recover_timeout_s,
+            json,
+        } => {
+            let Some(cfg) = load_config(&config) else {
+                return ExitCode::from(2);
+            };
+            let opts = pepper_supervisor::chaos::ChaosOptions {
+                config_path: config,
+                seed,
+                kills,
+                min_gap: Duration::from_millis(min_gap_ms.min(max_gap_ms)),
+                max_gap: Duration::from_millis(max_gap_ms),
+                recover_timeout: Duration::from_secs(recover_timeout_s.max(1)),
+            };
+            match pepper_supervisor::chaos::run_chaos(&cfg, &opts) {
+                Ok(report) => {
+                    if json {
+                        println!("{}", report.json());
+                    } else {
+                        report.print();
+                    }
+                    let bad = report.not_recovered() > 0
+                        || report.duplicate_picks.unwrap_or(0) > 0
+                        || report.lost_records.unwrap_or(0) > 0;
+                    if bad {
+                        ExitCode::FAILURE
+                    } else {
+                        ExitCode::SUCCESS
+                    }
+                }
+                Err(e) => {
+                    eprintln!("{e:#}");
+                    ExitCode::FAILURE
+                }
+            }
+        }
         Command::Sim { command } => match pepper_sim::cli::run_sim_command(command) {
             Ok(()) => ExitCode::SUCCESS,
             Err(e) => {
@@ -140,11 +299,14 @@ fn main() -> ExitCode {
                 }
                 None => None,
             };
+            // The operator page runs beside the supervision loop; it stops when `pepper run` ends.
+            let _page = pepper_supervisor::operator::start(&cfg);
             match run(
                 &cfg,
                 &RunOptions {
                     config_path: config,
                     duration,
+                    ..Default::default()
                 },
             ) {
                 Ok(summary) => {

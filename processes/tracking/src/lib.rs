@@ -10,17 +10,25 @@
 //! - [`ids`]: track ids unique across restarts.
 //! - [`mot`], [`offline`], [`cli`]: MOTChallenge files and `pepper track` ([`cli::TrackArgs`],
 //!   [`cli::run_track`]).
+//! - [`synth`], [`eval`]: synthetic sequences with ground truth and their scores.
 
 pub mod assoc;
 pub mod camera;
 pub mod cli;
 pub mod depth;
+pub mod eval;
 pub mod ids;
 pub mod kalman;
 pub mod mot;
 pub mod offline;
 pub mod point;
+pub mod report;
+pub mod sequence;
+pub mod stage;
+pub mod synth;
+pub mod synth3d;
 pub mod tracker;
 
 pub use cli::{run_track, TrackArgs};
+pub use report::{run_eval_tracking, EvalTrackingArgs};
 pub use tracker::{StepStats, TrackEntry, Tracker, TrackerError};
