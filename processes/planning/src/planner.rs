@@ -18,6 +18,9 @@ use std::cmp::Ordering;
 use std::collections::VecDeque;
 
 /// Arm states older than this (relative to the newest) are dropped from the pose history.
+/// While some track is still being confirmed, the field ends only after this many times
+/// `frames_without_targets_to_finish` frames without a candidate.
+pub const CONFIRMING_BUDGET_FACTOR: u32 = 10;
 const ARM_HISTORY_NS: u64 = 2_000_000_000;
 /// Upper bound on the pose history (the FR5 streams at 125 Hz; 2 s is 250 samples).
 const ARM_HISTORY_MAX: usize = 1024;
@@ -469,6 +472,7 @@ impl Planner {
         let mut new_freezes = Vec::new();
         let mut candidates = Vec::new();
         let mut unreachable = 0u32;
+        let mut confirming = 0u32;
         for t in list.as_slice() {
             if t.flags & TRACK_FLAG_HAS_SMOOTHED_POINT == 0 || t.state != TrackState::Tracked as u32 {
                 continue;
@@ -503,6 +507,8 @@ impl Planner {
                 continue;
             }
             if !t.is_stable() {
+                // A target is being confirmed: the field is not done yet.
+                confirming += 1;
                 continue;
             }
             if !self.settings.in_workspace(&base_mm) {
@@ -523,7 +529,16 @@ impl Planner {
             .copied()
         else {
             self.frames_without_target = self.frames_without_target.saturating_add(1);
-            let verdict = if self.frames_without_target >= self.settings.frames_without_targets_to_finish {
+            // While a track is still being confirmed the field is not done: right after a start
+            // the tracker needs some frames before anything is stable. A track that never
+            // settles must not hold the robot forever, though: ten times the budget ends it.
+            let limit = self.settings.frames_without_targets_to_finish;
+            let done = if confirming == 0 {
+                self.frames_without_target >= limit
+            } else {
+                self.frames_without_target >= limit.saturating_mul(CONFIRMING_BUDGET_FACTOR)
+            };
+            let verdict = if done {
                 self.state = PlannerState::Complete;
                 TrackVerdict::Complete {
                     frames_without_target: self.frames_without_target,
@@ -989,10 +1004,28 @@ mod tests {
     #[test]
     fn complete_after_twenty_frames_without_a_candidate() {
         let mut h = Harness::new(settings());
+        // A track being confirmed (not stable yet) holds the end off for ten times longer...
         let unstable = [track(1, [0.0, 0.0, 400.0], false)];
-        for i in 1..20 {
+        for i in 1..100 {
             assert_eq!(
                 h.frame(&unstable).verdict,
+                TrackVerdict::NoCandidate {
+                    frames_without_target: i,
+                    unreachable: 0
+                }
+            );
+        }
+        // ... a frame with nothing being confirmed ends it at the budget.
+        assert_eq!(
+            h.frame(&[]).verdict,
+            TrackVerdict::Complete {
+                frames_without_target: 100
+            }
+        );
+        let mut h = Harness::new(settings());
+        for i in 1..20 {
+            assert_eq!(
+                h.frame(&[]).verdict,
                 TrackVerdict::NoCandidate {
                     frames_without_target: i,
                     unreachable: 0
@@ -1153,7 +1186,8 @@ mod tests {
             // Two tracks at one spot: the second inherits the first's freeze once it is picked.
             let mut h = Harness::with_memory(settings(), memory);
             let mut picked_depths = Vec::new();
-            for _ in 0..(eligible.len() + 25) {
+            let budget = settings().frames_without_targets_to_finish * CONFIRMING_BUDGET_FACTOR;
+            for _ in 0..(eligible.len() + budget as usize + 5) {
                 match h.frame(&list).verdict {
                     TrackVerdict::Pick(p) => {
                         let min_z = eligible.iter().map(|c| c.camera_mm[2]).fold(f64::INFINITY, f64::min);
