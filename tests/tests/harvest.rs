@@ -1,0 +1,149 @@
+//! The whole simulated harvest through every process, as `pepper run --config config/sim.toml`
+//! runs it: pepper-sim (world + FR5 and STM32 emulators), capture (sim backend), inference (the
+//! committed detector), tracking, planning and hwio. Ground truth comes from the world itself
+//! (its harvested mask over iceoryx2, the test's only window into the simulator), never from
+//! the pipeline: every pick the harvest log calls a success must have taken a real fruit off
+//! the plant, and no fruit may be attempted twice.
+//!
+//! Needs `cargo build --workspace --bins` first (scripts/test.sh does it).
+
+use pepper_integration_tests::*;
+use pepper_planning::harvest_log::HarvestLog;
+use pepper_shared_types::ipc::{create_named_node, init_logging, MessageSubscriber};
+use pepper_shared_types::SimWorldState;
+use std::time::{Duration, Instant};
+
+fn free_port() -> u16 {
+    let l = std::net::TcpListener::bind("127.0.0.1:0").expect("bind");
+    l.local_addr().expect("addr").port()
+}
+
+/// Successes, attempts and the world's harvested count, as the run stands.
+fn tally(db: &std::path::Path, world: &Option<SimWorldState>) -> (usize, usize, usize) {
+    let (mut ok, mut all) = (0, 0);
+    if let Ok(log) = HarvestLog::open_read_only(db) {
+        if let Ok(run) = log.latest_run() {
+            if let Ok(attempts) = log.attempts(run.run_id) {
+                all = attempts.len();
+                ok = attempts
+                    .iter()
+                    .filter(|a| a.outcome.as_deref() == Some("success"))
+                    .count();
+            }
+        }
+    }
+    let harvested = world
+        .map(|w| (0..w.fruit_count).filter(|i| w.is_harvested(*i)).count())
+        .unwrap_or(0);
+    (ok, all, harvested)
+}
+
+#[test]
+#[ignore = "needs a detector that finds the junctions; the shipped model is under-trained (docs/detector.md). \
+            Run with `cargo test -p pepper-integration-tests --test harvest -- --ignored`"]
+fn simulated_harvest_picks_real_fruit_through_every_process() {
+    init_logging();
+    let ns = unique_namespace("harvest");
+    let dir = std::env::temp_dir().join(format!("pepper-harvest-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    let db = dir.join("harvest.sqlite");
+    // The shipped sim.toml with what parallel tests must not share: namespace, ports, the pty
+    // link, the database; a smaller field and a faster arm keep the run short.
+    let shipped = std::fs::read_to_string(repo_root().join("config/sim.toml")).expect("config/sim.toml");
+    let mut cfg: toml::Table = shipped.parse().expect("sim.toml parses");
+    let set = |cfg: &mut toml::Table, section: &str, key: &str, v: toml::Value| {
+        cfg.entry(section)
+            .or_insert_with(|| toml::Value::Table(Default::default()))
+            .as_table_mut()
+            .expect("a table")
+            .insert(key.into(), v);
+    };
+    set(&mut cfg, "ipc", "namespace", ns.clone().into());
+    set(&mut cfg, "arm", "rpc_port", (free_port() as i64).into());
+    set(&mut cfg, "arm", "state_port", (free_port() as i64).into());
+    set(
+        &mut cfg,
+        "effector",
+        "device",
+        dir.join("effector").display().to_string().into(),
+    );
+    set(
+        &mut cfg,
+        "planning",
+        "harvest_log_path",
+        db.display().to_string().into(),
+    );
+    set(&mut cfg, "sim", "plants", 1i64.into());
+    set(&mut cfg, "sim", "plants_per_row", 1i64.into());
+    set(&mut cfg, "sim", "min_fruit_per_plant", 4i64.into());
+    set(&mut cfg, "sim", "max_fruit_per_plant", 4i64.into());
+    set(&mut cfg, "sim", "time_scale", 8.0.into());
+    set(
+        &mut cfg,
+        "sim",
+        "ground_truth_path",
+        dir.join("truth.jsonl").display().to_string().into(),
+    );
+    set(&mut cfg, "operator", "enabled", false.into());
+    set(&mut cfg, "supervisor", "startup_timeout_ms", 60_000i64.into());
+    let cfg_path = write_config("harvest", &toml::to_string(&cfg).expect("toml"));
+
+    let node = create_named_node("harvesttest").expect("node");
+    let world = MessageSubscriber::<SimWorldState>::new(&node, &pepper_shared_types::sim_world(&ns))
+        .expect("world state");
+    let mut run = Spawned::new(
+        &bin_dir().join("pepper"),
+        &["run", "--config", &cfg_path.display().to_string()],
+        &repo_root(),
+    );
+    run.wait_for("all stages healthy", GENEROUS, |l| l.contains("stages healthy"));
+
+    // Until the field is done (planning ends the run) or a generous deadline.
+    let deadline = Instant::now() + Duration::from_secs(600);
+    let mut last_world = None;
+    let mut complete = false;
+    while Instant::now() < deadline && !complete {
+        while let Ok(Some(w)) = world.receive() {
+            last_world = Some(w);
+        }
+        while let Some(line) = run.try_line() {
+            complete |= line.contains("harvest task complete");
+        }
+        let _ = world.wait(Duration::from_millis(200));
+    }
+    let (ok, all, harvested) = tally(&db, &last_world);
+    run.signal(nix::sys::signal::Signal::SIGINT);
+    let status = run.wait_exit(GENEROUS);
+
+    assert!(
+        complete,
+        "planning never finished the field: {:?}",
+        &run.seen[run.seen.len().saturating_sub(40)..]
+    );
+    assert!(ok >= 1, "no successful pick ({all} attempts)");
+    assert_eq!(
+        harvested, ok,
+        "every success in the harvest log took exactly one real fruit off the plant"
+    );
+    // No fruit twice: successes are distinct positions (the freeze), and the world agrees.
+    let log = HarvestLog::open_read_only(&db).expect("log");
+    let attempts = log
+        .attempts(log.latest_run().expect("run").run_id)
+        .expect("attempts");
+    let wins: Vec<_> = attempts
+        .iter()
+        .filter(|a| a.outcome.as_deref() == Some("success"))
+        .collect();
+    for (i, a) in wins.iter().enumerate() {
+        for b in &wins[..i] {
+            let d: f64 = (0..3)
+                .map(|k| (a.target_base_mm[k] - b.target_base_mm[k]).powi(2))
+                .sum::<f64>()
+                .sqrt();
+            assert!(d > 20.0, "two successful picks at one spot: {a:?} {b:?}");
+        }
+    }
+    assert!(status.success(), "pepper run stops cleanly");
+    let _ = std::fs::remove_dir_all(&dir);
+}
