@@ -127,7 +127,7 @@ fn assert_matches_truth(frame: &str, list: &DetectionList) {
 }
 
 #[test]
-#[ignore = "needs a trained models/stem-yolov8n.onnx (not shipped yet: see docs/detector.md)"]
+#[ignore = "needs a well-trained models/stem-yolov8n.onnx (the shipped one is under-trained: docs/detector.md)"]
 fn the_shipped_model_finds_the_ground_truth_junctions() {
     let params = PostprocessParams {
         confidence_threshold: 0.25,
@@ -145,7 +145,7 @@ fn the_shipped_model_finds_the_ground_truth_junctions() {
 /// Parity with ultralytics' own ONNX predictor (tools/train-detector/reference.py wrote the
 /// reference with the same model and thresholds): same boxes within 1 px, confidences within 1e-3.
 #[test]
-#[ignore = "needs a trained models/stem-yolov8n.onnx (not shipped yet: see docs/detector.md)"]
+#[ignore = "needs a well-trained models/stem-yolov8n.onnx (the shipped one is under-trained: docs/detector.md)"]
 fn detections_equal_ultralytics_onnx_predictor() {
     let text = std::fs::read_to_string(data("reference.json")).expect("reference.json");
     let reference: serde_json::Value = serde_json::from_str(&text).expect("reference JSON");
@@ -329,7 +329,7 @@ fn the_process_reads_each_frame_and_stamps_its_sequence() {
 
 /// The shipped model in the running process, on rendered frames with known truth.
 #[test]
-#[ignore = "needs a trained models/stem-yolov8n.onnx (not shipped yet: see docs/detector.md)"]
+#[ignore = "needs a well-trained models/stem-yolov8n.onnx (the shipped one is under-trained: docs/detector.md)"]
 fn the_process_detects_the_ground_truth_junctions_with_the_shipped_model() {
     let ns = unique_namespace("infmodel");
     let cfg = stage_config("infmodel", &ns, &model());
