@@ -11,6 +11,8 @@ out="${1:-$CARGO_TARGET_DIR/browser-test}"
 if [ ! -x /usr/bin/chromium ]; then
     echo "browser-test: installing Debian chromium"
     sudo_cmd=""; [ "$(id -u)" -ne 0 ] && sudo_cmd="sudo"
+    # A fresh machine may have no package lists yet.
+    $sudo_cmd apt-get update -qq
     $sudo_cmd apt-get install -y -q chromium
 fi
 if [ ! -d tools/browser-test/node_modules/playwright-core ]; then
