@@ -46,6 +46,14 @@ pub fn unique_namespace(test: &str) -> String {
     ns
 }
 
+/// A loopback TCP port nobody listens on right now (for emulators a test starts).
+pub fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .map(|a| a.port())
+        .expect("a free loopback port")
+}
+
 /// Writes a config file into a fresh temporary directory and returns its path.
 pub fn write_config(test: &str, toml: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("pepper-test-{}-{}", std::process::id(), test));

@@ -127,12 +127,6 @@ fn chaos_with_the_simulated_world_in_the_graph() {
         eprintln!("pepper-sim / pepper-hwio / pepper-planning not built: skipped");
         return;
     }
-    let free_port = || {
-        std::net::TcpListener::bind("127.0.0.1:0")
-            .and_then(|l| l.local_addr())
-            .map(|a| a.port())
-            .expect("free port")
-    };
     let (rpc, state) = (free_port(), free_port());
     let ns = unique_namespace("chaossim");
     let dir = write_config("chaossim", "").with_file_name("");

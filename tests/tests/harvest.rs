@@ -8,34 +8,20 @@
 //! Needs `cargo build --workspace --bins` first (scripts/test.sh does it).
 
 use pepper_integration_tests::*;
-use pepper_planning::harvest_log::HarvestLog;
+use pepper_planning::harvest_log::{AttemptRecord, HarvestLog};
 use pepper_shared_types::ipc::{create_named_node, init_logging, MessageSubscriber};
 use pepper_shared_types::SimWorldState;
 use std::time::{Duration, Instant};
 
-fn free_port() -> u16 {
-    let l = std::net::TcpListener::bind("127.0.0.1:0").expect("bind");
-    l.local_addr().expect("addr").port()
-}
-
-/// Successes, attempts and the world's harvested count, as the run stands.
-fn tally(db: &std::path::Path, world: &Option<SimWorldState>) -> (usize, usize, usize) {
-    let (mut ok, mut all) = (0, 0);
-    if let Ok(log) = HarvestLog::open_read_only(db) {
-        if let Ok(run) = log.latest_run() {
-            if let Ok(attempts) = log.attempts(run.run_id) {
-                all = attempts.len();
-                ok = attempts
-                    .iter()
-                    .filter(|a| a.outcome.as_deref() == Some("success"))
-                    .count();
-            }
-        }
-    }
+/// The latest run's attempts in the harvest log, and the world's harvested count.
+fn tally(db: &std::path::Path, world: &Option<SimWorldState>) -> (Vec<AttemptRecord>, usize) {
+    let attempts = HarvestLog::open_read_only(db)
+        .and_then(|log| log.latest_run().and_then(|run| log.attempts(run.run_id)))
+        .unwrap_or_default();
     let harvested = world
         .map(|w| (0..w.fruit_count).filter(|i| w.is_harvested(*i)).count())
         .unwrap_or(0);
-    (ok, all, harvested)
+    (attempts, harvested)
 }
 
 #[test]
@@ -112,7 +98,12 @@ fn simulated_harvest_picks_real_fruit_through_every_process() {
         }
         let _ = world.wait(Duration::from_millis(200));
     }
-    let (ok, all, harvested) = tally(&db, &last_world);
+    let (attempts, harvested) = tally(&db, &last_world);
+    let wins: Vec<_> = attempts
+        .iter()
+        .filter(|a| a.outcome.as_deref() == Some("success"))
+        .collect();
+    let (ok, all) = (wins.len(), attempts.len());
     run.signal(nix::sys::signal::Signal::SIGINT);
     let status = run.wait_exit(GENEROUS);
 

@@ -79,11 +79,6 @@ fn make_rig(emu_cfg: &pepper_config::Config) -> EmulatorRig {
 }
 
 /// A free loopback port (released for the emulator to bind a moment later).
-fn free_port() -> u16 {
-    let l = std::net::TcpListener::bind("127.0.0.1:0").expect("bind");
-    l.local_addr().expect("addr").port()
-}
-
 #[derive(Clone, Copy, PartialEq)]
 enum Mode {
     /// pepper-hwio spawned by the test, after the emulators.

@@ -14,11 +14,6 @@ use pepper_shared_types::{
 };
 use std::time::{Duration, Instant};
 
-fn free_port() -> u16 {
-    let l = std::net::TcpListener::bind("127.0.0.1:0").expect("bind");
-    l.local_addr().expect("addr").port()
-}
-
 #[test]
 fn a_pick_through_pepper_sim_harvests_a_true_fruit() {
     init_logging();

@@ -8,16 +8,9 @@
 use nix::sys::signal::Signal;
 use pepper_integration_tests::*;
 use std::io::BufRead;
-use std::net::{TcpListener, TcpStream};
+use std::net::TcpStream;
 use std::path::Path;
 use std::time::{Duration, Instant};
-
-fn free_port() -> u16 {
-    TcpListener::bind("127.0.0.1:0")
-        .and_then(|l| l.local_addr())
-        .map(|a| a.port())
-        .expect("a free loopback port")
-}
 
 #[test]
 fn pepper_run_streams_rendered_frames_of_the_simulated_field_through_capture() {
