@@ -124,7 +124,8 @@ impl RealsenseSource {
                 width: 0,
                 height: 0,
                 fps: 0,
-                intrinsics: bytemuck_zeroed_intrinsics(),
+                // Replaced by the device's own in `start`, before the first frame.
+                intrinsics: pepper_shared_types::bytemuck_zeroed(),
                 depth_scale_m: 0.001,
             },
             serial: None,
@@ -270,18 +271,6 @@ impl RealsenseSource {
     /// Librealsense's resets over this run (capture reports it in its statistics).
     pub fn resets(&self) -> u64 {
         self.recovery.resets_total
-    }
-}
-
-fn bytemuck_zeroed_intrinsics() -> Intrinsics {
-    Intrinsics {
-        fx_px: 0.0,
-        fy_px: 0.0,
-        cx_px: 0.0,
-        cy_px: 0.0,
-        coeffs: [0.0; 5],
-        model: 0,
-        _pad: 0,
     }
 }
 
