@@ -267,11 +267,6 @@ impl RealsenseSource {
         std::thread::sleep(pause);
         self.start()
     }
-
-    /// Librealsense's resets over this run (capture reports it in its statistics).
-    pub fn resets(&self) -> u64 {
-        self.recovery.resets_total
-    }
 }
 
 impl FrameSource for RealsenseSource {
