@@ -164,6 +164,10 @@ pub struct TrackingConfig {
     /// Depth readings outside this range are treated as invalid, in mm.
     pub min_depth_mm: f64,
     pub max_depth_mm: f64,
+    /// Added to the depth read at the box center before back-projection. The camera sees the
+    /// front surface of the calyx, the jaws must close on the peduncle's axis behind it; 0 is
+    /// the paper's Eq. (1)-(3). Measure it for a crop and camera (docs/tracking.md).
+    pub junction_behind_surface_mm: f64,
 }
 
 impl TrackingConfig {
@@ -199,6 +203,7 @@ impl TrackingConfig {
             stable_frames: 2,
             min_depth_mm: 150.0,
             max_depth_mm: 3000.0,
+            junction_behind_surface_mm: 0.0,
         };
         match preset {
             TrackingPreset::Paper => paper,
@@ -268,6 +273,12 @@ impl TrackingConfig {
                 "must be greater than tracking.min_depth_mm",
             );
         }
+        v.range_f64(
+            "tracking.junction_behind_surface_mm",
+            self.junction_behind_surface_mm,
+            -50.0,
+            100.0,
+        );
     }
 
     /// Checks this section alone (for tools that build a tracking config without a file).
@@ -310,6 +321,7 @@ struct TrackingConfigFile {
     stable_frames: Option<usize>,
     min_depth_mm: Option<f64>,
     max_depth_mm: Option<f64>,
+    junction_behind_surface_mm: Option<f64>,
 }
 
 #[derive(Debug, Clone, Default, Deserialize)]
@@ -359,6 +371,9 @@ impl From<TrackingConfigFile> for TrackingConfig {
             stable_frames: f.stable_frames.unwrap_or(base.stable_frames),
             min_depth_mm: f.min_depth_mm.unwrap_or(base.min_depth_mm),
             max_depth_mm: f.max_depth_mm.unwrap_or(base.max_depth_mm),
+            junction_behind_surface_mm: f
+                .junction_behind_surface_mm
+                .unwrap_or(base.junction_behind_surface_mm),
         }
     }
 }

@@ -84,9 +84,10 @@ impl PointFilter {
             cfg.max_depth_mm,
             &mut self.scratch,
         );
-        let Some(depth_mm) = d else {
+        let Some(surface_mm) = d else {
             return PointUpdate::default();
         };
+        let depth_mm = surface_mm + cfg.junction_behind_surface_mm;
         let Some(raw) = deproject_pixel_mm(&depth.intrinsics, center_px, depth_mm) else {
             return PointUpdate {
                 depth_mm: Some(depth_mm),
@@ -357,5 +358,21 @@ mod tests {
         );
         // Off the image: nothing.
         assert_eq!(f.observe(&d, [5000.0, 0.0], &c), PointUpdate::default());
+    }
+
+    #[test]
+    fn the_junction_offset_moves_the_point_along_the_ray_behind_the_surface() {
+        let c = TrackingConfig {
+            junction_behind_surface_mm: 15.0,
+            ..cfg(TrackingPreset::Default)
+        };
+        let bytes = plane_bytes(1280, 720, |_, _| 600);
+        let k = d435i(DistortionModel::None, [0.0; 5]);
+        let d = DepthInput::new(DepthPlane::new(1280, 720, &bytes).expect("size"), k, 0.001).expect("scale");
+        let mut f = PointFilter::new(&c);
+        let up = f.observe(&d, [631.4 + 91.86, 356.7], &c);
+        let p = up.raw_mm.expect("point");
+        // Same pixel, 15 mm deeper: x grows with z on the ray (60 mm at 600 mm -> 61.5 at 615).
+        assert!((p[2] - 615.0).abs() < 1e-9 && (p[0] - 61.5).abs() < 1e-6, "{p:?}");
     }
 }
