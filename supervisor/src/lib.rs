@@ -3,6 +3,7 @@
 
 pub mod chaos;
 pub mod child;
+pub mod eval_harvest;
 pub mod observe;
 pub mod operator;
 pub mod safety;

@@ -127,6 +127,39 @@ fn tool(result: anyhow::Result<()>) -> ExitCode {
 enum EvalCommand {
     /// Tracking: the paper's Tables 3-6 and the 3D stage on synthetic sequences.
     Tracking(pepper_tracking::EvalTrackingArgs),
+    /// Whole closed-loop harvests through every process: Table 7, Figure 17 and ablations.
+    Harvest(EvalHarvestArgs),
+}
+
+#[derive(clap::Args)]
+struct EvalHarvestArgs {
+    /// Base config; every trial runs its graph with its own namespace, ports and files.
+    #[arg(long, default_value = DEFAULT_CONFIG_PATH)]
+    config: PathBuf,
+    /// Report folder (report.md, report.json, success-by-level.png, trials/).
+    #[arg(long, default_value = "eval-harvest")]
+    out: PathBuf,
+    /// First field seed; trials use seed, seed + 1, ...
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Fields (trials) per variant.
+    #[arg(long, default_value_t = 10)]
+    trials: u32,
+    /// Plants per field.
+    #[arg(long, default_value_t = 3)]
+    plants: u32,
+    /// Emulated arm and end-effector motion runs this many times faster than real.
+    #[arg(long, default_value_t = 8.0)]
+    time_scale: f64,
+    /// Baseline only (no ablations).
+    #[arg(long)]
+    no_ablations: bool,
+    /// The CI-sized run: one one-plant field, baseline only, time scale 10.
+    #[arg(long)]
+    quick: bool,
+    /// Seconds one trial may take before it is stopped and reported unfinished.
+    #[arg(long, default_value_t = 600)]
+    trial_timeout_s: u64,
 }
 
 #[derive(Subcommand)]
@@ -165,6 +198,22 @@ fn main() -> ExitCode {
         Command::Eval {
             command: EvalCommand::Tracking(args),
         } => tool(pepper_tracking::run_eval_tracking(&args)),
+        Command::Eval {
+            command: EvalCommand::Harvest(a),
+        } => {
+            let opts = pepper_supervisor::eval_harvest::EvalHarvestOptions {
+                base_config: a.config,
+                out: a.out,
+                seeds: (0..if a.quick { 1 } else { a.trials.max(1) })
+                    .map(|i| a.seed + u64::from(i))
+                    .collect(),
+                plants: if a.quick { 1 } else { a.plants.max(1) },
+                time_scale: if a.quick { 10.0 } else { a.time_scale },
+                ablations: !(a.quick || a.no_ablations),
+                trial_timeout: Duration::from_secs(a.trial_timeout_s.max(10)),
+            };
+            tool(pepper_supervisor::eval_harvest::run_eval_harvest(&opts).map(|_| ()))
+        }
         Command::Record { config, out, seconds } => {
             let capture = match pepper_supervisor::child::stage_binary("capture") {
                 Ok(p) => p,

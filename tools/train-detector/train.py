@@ -237,6 +237,7 @@ def main() -> None:
     ap.add_argument("--warmup-epochs", type=float, help="override the preset (ultralytics warms up >= 100 iterations)")
     ap.add_argument("--run-name", help="run folder name (default: preset-seed)")
     ap.add_argument("--finish-only", action="store_true", help="skip training: export + evaluate the run's best.pt")
+    ap.add_argument("--cache", choices=["ram", "disk"], help="cache decoded images (saves the PNG decode every epoch)")
     ap.add_argument("--time-hours", type=float, help="cap training time (ultralytics `time`; overrides epochs)")
     ap.add_argument("--export-size", default="384x640", help="ONNX input HxW (1280x720 letterboxes to 640x360)")
     ap.add_argument("--conf", type=float, default=0.25, help="threshold for P/R/F1 (the config default)")
@@ -278,6 +279,8 @@ def main() -> None:
         hp["lr0"] = args.lr0
     if args.warmup_epochs is not None:
         hp["warmup_epochs"] = args.warmup_epochs
+    if args.cache:
+        hp["cache"] = args.cache
     threads = torch.get_num_threads()
     log(f"preset {args.preset}: {model_yaml} {hp}; torch {torch.__version__} on CPU, {threads} threads")
 
