@@ -19,14 +19,12 @@ fn tally(db: &std::path::Path, world: &Option<SimWorldState>) -> (Vec<AttemptRec
         .and_then(|log| log.latest_run().and_then(|run| log.attempts(run.run_id)))
         .unwrap_or_default();
     let harvested = world
-        .map(|w| (0..w.fruit_count).filter(|i| w.is_harvested(*i)).count())
+        .map(|w| (1..=w.fruit_count).filter(|id| w.is_harvested(*id)).count())
         .unwrap_or(0);
     (attempts, harvested)
 }
 
 #[test]
-#[ignore = "needs a detector that finds the junctions; the shipped model is under-trained (docs/detector.md). \
-            Run with `cargo test -p pepper-integration-tests --test harvest -- --ignored`"]
 fn simulated_harvest_picks_real_fruit_through_every_process() {
     init_logging();
     let ns = unique_namespace("harvest");
