@@ -35,6 +35,9 @@ pub struct ChaosOptions {
     pub max_gap: Duration,
     /// How long a killed stage may take to be healthy again (and the arm to resume).
     pub recover_timeout: Duration,
+    /// After the last blow, how long to wait for planning to finish the field (`None`: stop
+    /// right after the blows).
+    pub finish_timeout: Option<Duration>,
 }
 
 /// How one stage was hurt.
@@ -71,6 +74,8 @@ pub struct ChaosReport {
     pub log_integrity: Option<String>,
     pub attempts_seen: u64,
     pub stages: Vec<String>,
+    /// Planning ended the field after the blows (`None`: not waited for, or no planning).
+    pub harvest_completed: Option<bool>,
 }
 
 /// splitmix64: a seeded, dependency-free generator (the same seed gives the same chaos).
@@ -351,10 +356,34 @@ fn drive(
         }
         log_snapshot.update(config);
     }
+    if let Some(t) = opts
+        .finish_timeout
+        .filter(|_| stages.contains(&StageId::Planning))
+    {
+        log::info!(
+            "chaos: blows done; waiting up to {} s for the field to be finished",
+            t.as_secs()
+        );
+        let deadline = Instant::now() + t;
+        let mut done = false;
+        while !done && Instant::now() < deadline && !watch.ended {
+            watch.pump(Duration::from_millis(500));
+            done = field_complete(config);
+        }
+        report.harvest_completed = Some(done);
+    }
     watch.pump(Duration::from_millis(200));
     log_snapshot.update(config);
     log_snapshot.finish(config, report);
     Ok(())
+}
+
+/// The harvest log's latest run was ended by planning as complete.
+fn field_complete(config: &Config) -> bool {
+    pepper_planning::harvest_log::HarvestLog::open_read_only(&config.planning.harvest_log_path)
+        .and_then(|l| l.latest_run())
+        .map(|r| r.end_reason.as_deref() == Some("complete"))
+        .unwrap_or(false)
 }
 
 /// Kill to arm stopped for the round whose events start at `log_index`.
@@ -538,6 +567,7 @@ impl ChaosReport {
             "lost_records": self.lost_records,
             "harvest_log_integrity": self.log_integrity,
             "attempts_seen": self.attempts_seen,
+            "harvest_completed": self.harvest_completed,
             "rounds": rounds,
         })
     }
@@ -576,6 +606,11 @@ impl ChaosReport {
             self.log_integrity.as_deref().unwrap_or("n/a"),
             self.attempts_seen
         );
+        match self.harvest_completed {
+            Some(true) => println!("harvest completed after the blows"),
+            Some(false) => println!("harvest NOT completed within the finish timeout"),
+            None => {}
+        }
     }
 }
 

@@ -116,6 +116,9 @@ pub struct FruitResult {
     pub picked: bool,
     /// Picked, and the pick damaged the plant.
     pub damaging_pick: bool,
+    /// Every pick aimed at it was refused by hwio before moving (out of the arm's reach or
+    /// workspace): a detection the arm could not act on.
+    pub out_of_reach: bool,
 }
 
 /// One successful pick's phase times in robot time, seconds: to the pre-picking point, cutting
@@ -134,6 +137,7 @@ pub fn score_trial(
     field: &FieldOutcome,
 ) -> (Vec<FruitResult>, Vec<CycleTimes>) {
     let mut aimed = BTreeSet::new();
+    let mut moved_for = BTreeSet::new();
     for a in attempts {
         let nearest = truth
             .iter()
@@ -142,6 +146,9 @@ pub fn score_trial(
             .min_by(|x, y| x.1.total_cmp(&y.1));
         if let Some((id, _)) = nearest {
             aimed.insert(id);
+            if a.outcome.as_deref() != Some("refused") {
+                moved_for.insert(id);
+            }
         }
     }
     let fruits = truth
@@ -154,6 +161,7 @@ pub fn score_trial(
                 detected: picked || aimed.contains(&f.fruit_id),
                 picked,
                 damaging_pick: picked && field.damaged.contains(&f.fruit_id),
+                out_of_reach: !picked && aimed.contains(&f.fruit_id) && !moved_for.contains(&f.fruit_id),
             }
         })
         .collect();
@@ -179,6 +187,7 @@ pub struct LevelRow {
     pub detected: u32,
     pub picked: u32,
     pub damaging: u32,
+    pub out_of_reach: u32,
 }
 
 impl LevelRow {
@@ -204,6 +213,7 @@ pub fn table(fruits: &[FruitResult]) -> [LevelRow; 4] {
         r.detected += u32::from(f.detected);
         r.picked += u32::from(f.picked);
         r.damaging += u32::from(f.damaging_pick);
+        r.out_of_reach += u32::from(f.out_of_reach);
     }
     rows
 }
@@ -523,7 +533,7 @@ fn rows_json(rows: &[LevelRow; 4]) -> Value {
             json!({
                 "count": r.count, "detected": r.detected, "picked": r.picked, "damaging_picks": r.damaging,
                 "detection_rate_pct": r.detection_rate(), "success_rate_pct": r.success_rate(),
-                "damage_rate_pct": r.damage_rate(),
+                "damage_rate_pct": r.damage_rate(), "out_of_reach": r.out_of_reach,
             }),
         );
     }
@@ -536,6 +546,7 @@ fn total_row(rows: &[LevelRow; 4]) -> LevelRow {
         detected: a.detected + r.detected,
         picked: a.picked + r.picked,
         damaging: a.damaging + r.damaging,
+        out_of_reach: a.out_of_reach + r.out_of_reach,
     })
 }
 
@@ -569,7 +580,9 @@ fn write_report(opts: &EvalHarvestOptions, variants: &[Variant], trials: &[Trial
          frame (occlusion level measured from that render); *detected* when a pick was aimed at it \
          (target within 40 mm of its junction) or it was picked; *harvesting success* = picked / \
          detected; *plant damage* = damaging successful picks / successful picks (the harvest \
-         physics' damage events).\n\n",
+         physics' damage events). *Out of reach*: detected fruit whose every pick hwio refused before \
+         moving (outside the arm's reach or the configured workspace); they count against success, \
+         as in the paper.\n\n",
     );
     let mut bars: Vec<(String, [Option<f64>; 4])> = Vec::new();
     for v in variants {
@@ -586,17 +599,18 @@ fn write_report(opts: &EvalHarvestOptions, variants: &[Variant], trials: &[Trial
                 ts.len()
             ));
         }
-        md.push_str("| occlusion | count | detection correct (%) | harvesting success (%) | plant damage (%) | paper count | paper det. | paper succ. | paper dmg. |\n");
-        md.push_str("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |\n");
+        md.push_str("| occlusion | count | detection correct (%) | harvesting success (%) | plant damage (%) | out of reach | paper count | paper det. | paper succ. | paper dmg. |\n");
+        md.push_str("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |\n");
         for (i, r) in rows.iter().enumerate() {
             let p = PAPER_TABLE7[i];
             md.push_str(&format!(
-                "| {} | {} | {} | {} | {} | {} | {:.2} | {:.2} | {:.2} |\n",
+                "| {} | {} | {} | {} | {} | {} | {} | {:.2} | {:.2} | {:.2} |\n",
                 LEVELS[i],
                 r.count,
                 fmt_pct(r.detection_rate()),
                 fmt_pct(r.success_rate()),
                 fmt_pct(r.damage_rate()),
+                r.out_of_reach,
                 p.1,
                 p.2,
                 p.3,
@@ -604,11 +618,12 @@ fn write_report(opts: &EvalHarvestOptions, variants: &[Variant], trials: &[Trial
             ));
         }
         md.push_str(&format!(
-            "| all | {} | {} | {} | {} | 999 | 72.63 | 64.34 | 56.85 |\n\n",
+            "| all | {} | {} | {} | {} | {} | 999 | 72.63 | 64.34 | 56.85 |\n\n",
             all.count,
             fmt_pct(all.detection_rate()),
             fmt_pct(all.success_rate()),
-            fmt_pct(all.damage_rate())
+            fmt_pct(all.damage_rate()),
+            all.out_of_reach
         ));
         let cs = cycle_stats(&cycles);
         md.push_str(&format!(
@@ -759,6 +774,7 @@ mod tests {
             attempt([110.0, 790.0, 400.0], "failed", [100.0; 8]),
             // Aimed between fruits, nearer none than 40 mm: no detection credited.
             attempt([250.0, 800.0, 400.0], "failed", [100.0; 8]),
+            attempt([300.0, 800.0, 400.0], "refused", [0.0; 8]),
         ];
         let field = FieldOutcome {
             harvested: [1].into(),
@@ -766,35 +782,19 @@ mod tests {
         };
         let (fruits, cycles) = score_trial(&truth, &attempts, &field);
         let rows = table(&fruits);
-        assert_eq!(
-            rows[0],
-            LevelRow {
-                count: 1,
-                detected: 1,
-                picked: 1,
-                damaging: 1
-            }
-        );
+        let row = |count, detected, picked, damaging, out_of_reach| LevelRow {
+            count,
+            detected,
+            picked,
+            damaging,
+            out_of_reach,
+        };
+        assert_eq!(rows[0], row(1, 1, 1, 1, 0));
         // Damage on a failed pick is not a damaging *successful* pick.
-        assert_eq!(
-            rows[1],
-            LevelRow {
-                count: 1,
-                detected: 1,
-                picked: 0,
-                damaging: 0
-            }
-        );
-        assert_eq!(
-            rows[3],
-            LevelRow {
-                count: 1,
-                detected: 0,
-                picked: 0,
-                damaging: 0
-            }
-        );
-        assert_eq!(rows[2].detected, 0);
+        assert_eq!(rows[1], row(1, 1, 0, 0, 0));
+        assert_eq!(rows[3], row(1, 0, 0, 0, 0));
+        // Aimed at, but hwio refused every pick: detected, out of reach.
+        assert_eq!(rows[2], row(1, 1, 0, 0, 1));
         assert_eq!(rows[1].success_rate(), Some(0.0));
         assert_eq!(rows[3].success_rate(), None);
         // One successful cycle; phases grouped 1 | 3 | 4, in seconds.

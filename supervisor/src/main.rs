@@ -80,6 +80,10 @@ enum Command {
         /// How long a stage may take to be healthy again, s.
         #[arg(long, default_value_t = 60)]
         recover_timeout_s: u64,
+        /// After the blows, wait this long for planning to finish the field and report whether
+        /// it did (0: stop right after the blows).
+        #[arg(long, default_value_t = 0)]
+        finish_timeout_s: u64,
         #[arg(long)]
         json: bool,
     },
@@ -290,6 +294,7 @@ fn main() -> ExitCode {
             min_gap_ms,
             max_gap_ms,
             recover_timeout_s,
+            finish_timeout_s,
             json,
         } => {
             let Some(cfg) = load_config(&config) else {
@@ -302,6 +307,7 @@ fn main() -> ExitCode {
                 min_gap: Duration::from_millis(min_gap_ms.min(max_gap_ms)),
                 max_gap: Duration::from_millis(max_gap_ms),
                 recover_timeout: Duration::from_secs(recover_timeout_s.max(1)),
+                finish_timeout: (finish_timeout_s > 0).then(|| Duration::from_secs(finish_timeout_s)),
             };
             match pepper_supervisor::chaos::run_chaos(&cfg, &opts) {
                 Ok(report) => {
