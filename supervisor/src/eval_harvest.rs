@@ -200,6 +200,10 @@ impl LevelRow {
     pub fn success_rate(&self) -> Option<f64> {
         Self::pct(self.picked, self.detected)
     }
+    /// Picked / detected fruit the arm could reach (hwio did not refuse every pick).
+    pub fn reachable_success_rate(&self) -> Option<f64> {
+        Self::pct(self.picked, self.detected.saturating_sub(self.out_of_reach))
+    }
     pub fn damage_rate(&self) -> Option<f64> {
         Self::pct(self.damaging, self.picked)
     }
@@ -533,7 +537,7 @@ fn rows_json(rows: &[LevelRow; 4]) -> Value {
             json!({
                 "count": r.count, "detected": r.detected, "picked": r.picked, "damaging_picks": r.damaging,
                 "detection_rate_pct": r.detection_rate(), "success_rate_pct": r.success_rate(),
-                "damage_rate_pct": r.damage_rate(), "out_of_reach": r.out_of_reach,
+                "damage_rate_pct": r.damage_rate(), "out_of_reach": r.out_of_reach, "reachable_success_rate_pct": r.reachable_success_rate(),
             }),
         );
     }
@@ -599,18 +603,19 @@ fn write_report(opts: &EvalHarvestOptions, variants: &[Variant], trials: &[Trial
                 ts.len()
             ));
         }
-        md.push_str("| occlusion | count | detection correct (%) | harvesting success (%) | plant damage (%) | out of reach | paper count | paper det. | paper succ. | paper dmg. |\n");
-        md.push_str("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |\n");
+        md.push_str("| occlusion | count | detection correct (%) | harvesting success (%) | plant damage (%) | out of reach | success, reachable (%) | paper count | paper det. | paper succ. | paper dmg. |\n");
+        md.push_str("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |\n");
         for (i, r) in rows.iter().enumerate() {
             let p = PAPER_TABLE7[i];
             md.push_str(&format!(
-                "| {} | {} | {} | {} | {} | {} | {} | {:.2} | {:.2} | {:.2} |\n",
+                "| {} | {} | {} | {} | {} | {} | {} | {} | {:.2} | {:.2} | {:.2} |\n",
                 LEVELS[i],
                 r.count,
                 fmt_pct(r.detection_rate()),
                 fmt_pct(r.success_rate()),
                 fmt_pct(r.damage_rate()),
                 r.out_of_reach,
+                fmt_pct(r.reachable_success_rate()),
                 p.1,
                 p.2,
                 p.3,
@@ -618,12 +623,13 @@ fn write_report(opts: &EvalHarvestOptions, variants: &[Variant], trials: &[Trial
             ));
         }
         md.push_str(&format!(
-            "| all | {} | {} | {} | {} | {} | 999 | 72.63 | 64.34 | 56.85 |\n\n",
+            "| all | {} | {} | {} | {} | {} | {} | 999 | 72.63 | 64.34 | 56.85 |\n\n",
             all.count,
             fmt_pct(all.detection_rate()),
             fmt_pct(all.success_rate()),
             fmt_pct(all.damage_rate()),
-            all.out_of_reach
+            all.out_of_reach,
+            fmt_pct(all.reachable_success_rate())
         ));
         let cs = cycle_stats(&cycles);
         md.push_str(&format!(
@@ -795,6 +801,8 @@ mod tests {
         assert_eq!(rows[3], row(1, 0, 0, 0, 0));
         // Aimed at, but hwio refused every pick: detected, out of reach.
         assert_eq!(rows[2], row(1, 1, 0, 0, 1));
+        assert_eq!(rows[2].success_rate(), Some(0.0));
+        assert_eq!(rows[2].reachable_success_rate(), None);
         assert_eq!(rows[1].success_rate(), Some(0.0));
         assert_eq!(rows[3].success_rate(), None);
         // One successful cycle; phases grouped 1 | 3 | 4, in seconds.
