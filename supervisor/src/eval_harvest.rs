@@ -10,6 +10,8 @@
 use crate::supervise::{run, RunOptions};
 use anyhow::{anyhow, Context};
 use pepper_planning::harvest_log::{AttemptRecord, HarvestLog};
+use pepper_shared_types::ipc::{create_named_node, MessageSubscriber};
+use pepper_shared_types::{services, StageId, StageStats, TrackList};
 use serde_json::{json, Value};
 use std::collections::BTreeSet;
 use std::io::BufRead;
@@ -317,6 +319,11 @@ pub struct Trial {
     pub fruits: Vec<FruitResult>,
     pub cycles: Vec<CycleTimes>,
     pub attempts: usize,
+    /// Frame capture to the track list published, ms, per list with tracks.
+    pub capture_to_tracks_ms: Vec<f64>,
+    /// Frame capture to planning having decided on the list (its latency statistic, measured
+    /// from the frame's capture time), p50 of each one-second statistics window, ms.
+    pub planning_p50_ms: Vec<f64>,
 }
 
 fn free_port() -> anyhow::Result<i64> {
@@ -410,10 +417,32 @@ fn run_trial(
         .name("supervisor".into())
         .spawn(move || run(&cfg, &run_opts))
         .context("starting the supervisor thread")?;
+    let ns = config.ipc.namespace.clone();
+    let node = create_named_node("pepper-eval")?;
+    let tracks = MessageSubscriber::<TrackList>::new(&node, &services::tracks(&ns))?;
+    let planning_stats =
+        MessageSubscriber::<StageStats>::new(&node, &services::stats(&ns, StageId::Planning))?;
+    let mut capture_to_tracks_ms = Vec::new();
+    let mut planning_p50_ms = Vec::new();
     let mut completed = false;
     let mut last_note = Instant::now();
+    let mut last_log_check = Instant::now();
     while t0.elapsed() < opts.trial_timeout && !supervisor.is_finished() {
-        std::thread::sleep(Duration::from_millis(500));
+        let _ = tracks.wait(Duration::from_millis(50));
+        while let Ok(Some(l)) = tracks.receive() {
+            if l.count > 0 && l.frame_capture_time_ns > 0 && l.published_time_ns >= l.frame_capture_time_ns {
+                capture_to_tracks_ms.push((l.published_time_ns - l.frame_capture_time_ns) as f64 / 1e6);
+            }
+        }
+        while let Ok(Some(st)) = planning_stats.receive() {
+            if st.samples_in > 0 && st.latency_p50_us.is_finite() {
+                planning_p50_ms.push(st.latency_p50_us / 1e3);
+            }
+        }
+        if last_log_check.elapsed() < Duration::from_millis(500) {
+            continue;
+        }
+        last_log_check = Instant::now();
         let Ok(log) = HarvestLog::open_read_only(&db) else {
             continue;
         };
@@ -461,6 +490,8 @@ fn run_trial(
         fruits,
         cycles,
         attempts: attempts.len(),
+        capture_to_tracks_ms,
+        planning_p50_ms,
     })
 }
 
@@ -655,6 +686,23 @@ fn write_report(opts: &EvalHarvestOptions, variants: &[Variant], trials: &[Trial
             ));
         }
         md.push('\n');
+        let lat: Vec<f64> = ts.iter().flat_map(|t| t.capture_to_tracks_ms.clone()).collect();
+        let plan: Vec<f64> = ts.iter().flat_map(|t| t.planning_p50_ms.clone()).collect();
+        let (l50, l95, p50) = (
+            percentile(&lat, 50.0),
+            percentile(&lat, 95.0),
+            percentile(&plan, 50.0),
+        );
+        let ms = |v: Option<f64>| v.map(|x| format!("{x:.1}")).unwrap_or_else(|| "-".into());
+        md.push_str(&format!(
+            "Pipeline latency (wall time, not scaled): frame capture to published tracks p50 {} ms, p95 {} ms \
+             ({} track lists); frame capture to planning's decision on that list (planning's latency \
+             statistic, the moment a pick request can go out) p50 {} ms (median of its one-second p50s).\n\n",
+            ms(l50),
+            ms(l95),
+            lat.len(),
+            ms(p50),
+        ));
         bars.push((v.name.to_string(), [0, 1, 2, 3].map(|i| rows[i].success_rate())));
         js.insert(
             v.name.into(),
@@ -666,6 +714,10 @@ fn write_report(opts: &EvalHarvestOptions, variants: &[Variant], trials: &[Trial
                     "picked": t.fruits.iter().filter(|f| f.picked).count(),
                 })).collect::<Vec<_>>(),
                 "table7": rows_json(&rows),
+                "pipeline_ms": {
+                    "capture_to_tracks": {"p50": l50, "p95": l95, "lists": lat.len()},
+                    "capture_to_planning_decision_p50": p50,
+                },
                 "cycle_s": {
                     "picks": cycles.len(),
                     "to_pre_picking_point": {"p50": cs[0].0, "p95": cs[0].1},
