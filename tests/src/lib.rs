@@ -217,3 +217,28 @@ pub fn pids_with_cmdline(needle: &str) -> Vec<i32> {
 pub fn started_pid(line: &str) -> Option<i32> {
     line.split("(pid ").nth(1)?.trim_end_matches(')').parse().ok()
 }
+
+/// Sets `[section] key = value` in a parsed config.
+pub fn set_config_key(cfg: &mut toml::Table, section: &str, key: &str, v: toml::Value) {
+    cfg.entry(section)
+        .or_insert_with(|| toml::Value::Table(Default::default()))
+        .as_table_mut()
+        .expect("a table")
+        .insert(key.into(), v);
+}
+
+/// The shipped `config/sim.toml` with what parallel tests must not share (namespace, ports, the
+/// pty link, the database, the ground truth under `dir`) and the operator page off.
+pub fn shipped_sim_config(ns: &str, dir: &Path) -> toml::Table {
+    let shipped = std::fs::read_to_string(repo_root().join("config/sim.toml")).expect("config/sim.toml");
+    let mut cfg: toml::Table = shipped.parse().expect("sim.toml parses");
+    let path = |p: &str| toml::Value::from(dir.join(p).display().to_string());
+    set_config_key(&mut cfg, "ipc", "namespace", ns.into());
+    set_config_key(&mut cfg, "arm", "rpc_port", i64::from(free_port()).into());
+    set_config_key(&mut cfg, "arm", "state_port", i64::from(free_port()).into());
+    set_config_key(&mut cfg, "effector", "device", path("effector"));
+    set_config_key(&mut cfg, "planning", "harvest_log_path", path("harvest.sqlite"));
+    set_config_key(&mut cfg, "sim", "ground_truth_path", path("truth.jsonl"));
+    set_config_key(&mut cfg, "operator", "enabled", false.into());
+    cfg
+}

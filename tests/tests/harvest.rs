@@ -32,44 +32,14 @@ fn simulated_harvest_picks_real_fruit_through_every_process() {
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).expect("temp dir");
     let db = dir.join("harvest.sqlite");
-    // The shipped sim.toml with what parallel tests must not share: namespace, ports, the pty
-    // link, the database; a smaller field and a faster arm keep the run short.
-    let shipped = std::fs::read_to_string(repo_root().join("config/sim.toml")).expect("config/sim.toml");
-    let mut cfg: toml::Table = shipped.parse().expect("sim.toml parses");
-    let set = |cfg: &mut toml::Table, section: &str, key: &str, v: toml::Value| {
-        cfg.entry(section)
-            .or_insert_with(|| toml::Value::Table(Default::default()))
-            .as_table_mut()
-            .expect("a table")
-            .insert(key.into(), v);
-    };
-    set(&mut cfg, "ipc", "namespace", ns.clone().into());
-    set(&mut cfg, "arm", "rpc_port", (free_port() as i64).into());
-    set(&mut cfg, "arm", "state_port", (free_port() as i64).into());
-    set(
-        &mut cfg,
-        "effector",
-        "device",
-        dir.join("effector").display().to_string().into(),
-    );
-    set(
-        &mut cfg,
-        "planning",
-        "harvest_log_path",
-        db.display().to_string().into(),
-    );
+    // The shipped sim.toml; a smaller field and a faster arm keep the run short.
+    let mut cfg = shipped_sim_config(&ns, &dir);
+    let set = set_config_key;
     set(&mut cfg, "sim", "plants", 1i64.into());
     set(&mut cfg, "sim", "plants_per_row", 1i64.into());
     set(&mut cfg, "sim", "min_fruit_per_plant", 4i64.into());
     set(&mut cfg, "sim", "max_fruit_per_plant", 4i64.into());
     set(&mut cfg, "sim", "time_scale", 8.0.into());
-    set(
-        &mut cfg,
-        "sim",
-        "ground_truth_path",
-        dir.join("truth.jsonl").display().to_string().into(),
-    );
-    set(&mut cfg, "operator", "enabled", false.into());
     set(&mut cfg, "supervisor", "startup_timeout_ms", 60_000i64.into());
     let cfg_path = write_config("harvest", &toml::to_string(&cfg).expect("toml"));
 
