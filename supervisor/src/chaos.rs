@@ -163,10 +163,12 @@ impl Watch {
             .all(|s| self.healthy.get(s).copied().unwrap_or(false))
     }
 
+    /// A pick whose cycle is under way (a phase past Idle): a pick hwio accepts and refuses at
+    /// once (out of reach) never moves the arm, so a blow then is no mid-pick blow.
     fn picking(&self) -> bool {
-        self.latest_arm
-            .as_ref()
-            .is_some_and(crate::safety::pick_in_progress)
+        self.latest_arm.as_ref().is_some_and(|a| {
+            crate::safety::pick_in_progress(a) && PickPhase::from_u32(a.phase) != Some(PickPhase::Idle)
+        })
     }
 
     /// Waits until `pred` holds (pumping events), up to `timeout`.

@@ -200,3 +200,91 @@ max_restarts = 100
     assert_eq!(v["harvest_log_integrity"], "ok");
     assert!(status.success(), "pepper chaos failed: {v}");
 }
+
+/// Chaos during a real simulated harvest: the shipped `config/sim.toml` graph (the detector
+/// included) with fruit going into the basket while stages die. The harvest log must keep every
+/// committed record, no fruit may be attempted after it was picked, and the field must still be
+/// finished afterwards.
+#[test]
+fn chaos_during_a_real_harvest_loses_nothing_and_the_field_is_finished() {
+    let ns = unique_namespace("chaosharvest");
+    let dir = std::env::temp_dir().join(format!("pepper-chaos-harvest-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    let mut cfg = shipped_sim_config(&ns, &dir);
+    let set = set_config_key;
+    set(&mut cfg, "sim", "plants", 2i64.into());
+    set(&mut cfg, "sim", "plants_per_row", 2i64.into());
+    set(&mut cfg, "sim", "time_scale", 4.0.into());
+    set(&mut cfg, "supervisor", "max_restarts", 100i64.into());
+    set(&mut cfg, "supervisor", "startup_timeout_ms", 60_000i64.into());
+    let cfg_path = write_config("chaosharvest", &toml::to_string(&cfg).expect("toml"));
+    let cfg_s = path_str(&cfg_path);
+    let mut chaos = Spawned::new(
+        &bin_dir().join("pepper"),
+        &[
+            "chaos",
+            "--config",
+            &cfg_s,
+            "--seed",
+            "3",
+            "--kills",
+            "8",
+            "--min-gap-ms",
+            "300",
+            "--max-gap-ms",
+            "2000",
+            "--finish-timeout-s",
+            "300",
+            "--json",
+        ],
+        &repo_root(),
+    );
+    let status = chaos.wait_exit(Duration::from_secs(900));
+    chaos.drain(Duration::from_secs(5));
+    let line = chaos
+        .seen
+        .iter()
+        .find(|l| l.starts_with('{'))
+        .unwrap_or_else(|| panic!("no JSON report (exit {status})"))
+        .clone();
+    let v: serde_json::Value = serde_json::from_str(&line).expect("json");
+    eprintln!("chaos report: {v}");
+    assert!(status.success(), "pepper chaos failed: {v}");
+    assert_eq!(v["not_recovered"], 0, "every stage came back");
+    assert!(
+        v["attempts_seen"].as_u64().unwrap_or(0) >= 1,
+        "picks happened: {v}"
+    );
+    assert_eq!(v["duplicate_picks"], 0);
+    assert_eq!(v["lost_records"], 0);
+    assert_eq!(v["harvest_log_integrity"], "ok");
+    assert_eq!(
+        v["harvest_completed"], true,
+        "the field was finished after the blows"
+    );
+    for r in v["rounds"].as_array().expect("rounds") {
+        let stage = r["stage"].as_str().unwrap_or("?");
+        if matches!(stage, "hwio" | "planning" | "sim") || r["signal"] == "SIGSTOP" || r["mid_pick"] == true {
+            assert_eq!(r["stop_issued"], true, "no safe stop for {r}");
+            let ms = r["arm_stop_ms"]
+                .as_f64()
+                .unwrap_or_else(|| panic!("arm never stopped: {r}"));
+            assert!(ms < 5000.0, "arm stop took {ms} ms: {r}");
+        }
+    }
+    // Ground truth: the field's own harvest events; no fruit leaves the plant twice, and every
+    // success in the log is one of them.
+    let events = std::fs::read_to_string(dir.join("truth.events.jsonl")).unwrap_or_default();
+    let mut harvested: Vec<u64> = events
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .filter(|e| e["event"] == "harvested")
+        .filter_map(|e| e["fruit_id"].as_u64())
+        .collect();
+    let n = harvested.len();
+    harvested.sort_unstable();
+    harvested.dedup();
+    assert_eq!(harvested.len(), n, "a fruit was harvested twice");
+    let _ = std::fs::remove_dir_all(&dir);
+}

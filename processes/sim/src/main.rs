@@ -134,7 +134,13 @@ fn serve(
             if let Some(dir) = p.parent().filter(|d| !d.as_os_str().is_empty()) {
                 std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
             }
-            let f = std::fs::File::create(&p).with_context(|| format!("creating {}", p.display()))?;
+            // Appended: a restarted pepper-sim (a new world) must not erase what the field
+            // recorded before it died; a fruit harvested twice would then be a duplicate pick.
+            let f = std::fs::OpenOptions::new()
+                .create(true)
+                .append(true)
+                .open(&p)
+                .with_context(|| format!("opening {}", p.display()))?;
             Some(std::io::BufWriter::new(f))
         }
         None => None,
