@@ -522,7 +522,16 @@ pub fn run_eval_harvest(opts: &EvalHarvestOptions) -> anyhow::Result<Vec<Trial>>
     for v in &variants {
         for seed in &opts.seeds {
             let n = trials.len();
-            let t = run_trial(opts, &base, v, *seed, n, &mut say)?;
+            let t = match run_trial(opts, &base, v, *seed, n, &mut say) {
+                Ok(t) => t,
+                Err(e) => {
+                    // Keep what finished: a long evaluation is not thrown away for one trial.
+                    if !trials.is_empty() {
+                        write_report(opts, &variants, &trials)?;
+                    }
+                    return Err(e.context(format!("trial {} ({} seed {seed})", n + 1, v.name)));
+                }
+            };
             let done = n + 1;
             let (fruit, ok) = trials
                 .iter()

@@ -158,16 +158,23 @@ def evaluate_by_level(onnx_model, dataset: Path, imgsz, conf: float) -> dict:
     }
 
 
+# Confidence thresholds of the card's sweep table.
+SWEEP_CONF = (0.03, 0.05, 0.1, 0.15, 0.25, 0.4)
+
+
 def pct(v) -> str:
     return "-" if v is None else f"{100 * v:.2f}"
 
 
 def card_markdown(card: dict) -> str:
-    """The human-readable model card (models/README.md) from the card figures."""
+    """The human-readable model card (`<model>.card.md`) from the card figures."""
     m, a, d, h = card["test_ultralytics_val_of_best_pt"], card["test_at_deployment_threshold"], card["dataset"], card["hyperparameters"]
     paper = card["paper_percent"]
     levels = "\n".join(
         f"| {lvl} | {v['junctions']} | {pct(v['recall'])} |" for lvl, v in a["recall_by_occlusion"].items()
+    )
+    sweep = "\n".join(
+        f"| {v['conf']} | {pct(v['precision'])} | {pct(v['recall'])} | {pct(v['f1'])} |" for v in card.get("test_threshold_sweep", [])
     )
     return f"""# Model card: {card['model']}
 
@@ -209,6 +216,12 @@ Recall per occlusion level (shipped ONNX, conf {a['conf']}, IoU >= 0.5 to the si
 | occlusion | junctions | recall (%) |
 | --- | ---: | ---: |
 {levels}
+
+Per-detection precision, recall and F1 (%) at other thresholds (shipped ONNX, same matching):
+
+| conf | P | R | F1 |
+| ---: | ---: | ---: | ---: |
+{sweep}
 
 The paper's figures are for a YOLOv8l on real greenhouse photographs; these are a yolov8n on
 simulator renders, so they say that the pipeline works, not how it compares in the field.
@@ -337,6 +350,11 @@ def main() -> None:
         "f1": 2 * p * r / (p + r) if p + r else 0.0,
     }
     at_conf = evaluate_by_level(shipped, dataset, (eh, ew), args.conf)
+    # The deployment threshold is a choice: show what the neighbours give.
+    sweep = [
+        {k: v for k, v in evaluate_by_level(shipped, dataset, (eh, ew), c).items() if k in ("conf", "precision", "recall", "f1")}
+        for c in SWEEP_CONF
+    ]
     results_csv = work / "runs" / run_name / "results.csv"
     epochs_run = max(0, len(results_csv.read_text().splitlines()) - 1) if results_csv.exists() else None
     summary = json.loads((dataset / "summary.json").read_text()) if (dataset / "summary.json").exists() else {}
@@ -356,11 +374,12 @@ def main() -> None:
         "versions": {"ultralytics": ultralytics.__version__, "torch": torch.__version__},
         "test_ultralytics_val_of_best_pt": metrics,
         "test_at_deployment_threshold": at_conf,
+        "test_threshold_sweep": sweep,
         "paper_percent": PAPER,
     }
     card_json = args.out.with_suffix(".card.json")
     card_json.write_text(json.dumps(card, indent=2) + "\n")
-    args.out.with_name("README.md").write_text(card_markdown(card))
+    args.out.with_suffix(".card.md").write_text(card_markdown(card))
     log(f"test split: mAP50 {metrics['map50']:.4f} P {p:.4f} R {r:.4f}; at conf {args.conf}: "
         f"P {at_conf['precision']:.4f} R {at_conf['recall']:.4f} F1 {at_conf['f1']:.4f}")
     log(f"card figures in {card_json}")
