@@ -10,6 +10,42 @@ use pepper_sim::emulators::{Fr5EmulatorConfig, Stm32Emulator, Stm32EmulatorConfi
 use safe_state_support::*;
 use std::time::Duration;
 
+/// Runs `pepper chaos --config CFG ARGS --json`; its exit success and its JSON report.
+fn run_chaos(cfg: &str, args: &[&str], timeout: Duration) -> (bool, serde_json::Value) {
+    let mut all = vec!["chaos", "--config", cfg];
+    all.extend_from_slice(args);
+    all.push("--json");
+    let mut chaos = Spawned::new(&bin_dir().join("pepper"), &all, &repo_root());
+    let status = chaos.wait_exit(timeout);
+    chaos.drain(Duration::from_secs(5));
+    let line = chaos
+        .seen
+        .iter()
+        .find(|l| l.starts_with('{'))
+        .unwrap_or_else(|| panic!("no JSON report (exit {status})"))
+        .clone();
+    let v: serde_json::Value = serde_json::from_str(&line).expect("json");
+    eprintln!("chaos report: {v}");
+    (status.success(), v)
+}
+
+/// Every blow that must stop the arm (hwio, planning or the world killed, a hang, a blow
+/// mid-pick) stopped it, within 5 s when there is an arm to time.
+fn assert_arm_stopped_when_needed(v: &serde_json::Value, timed: bool) {
+    for r in v["rounds"].as_array().expect("rounds") {
+        let stage = r["stage"].as_str().unwrap_or("?");
+        if matches!(stage, "hwio" | "planning" | "sim") || r["signal"] == "SIGSTOP" || r["mid_pick"] == true {
+            assert_eq!(r["stop_issued"], true, "no safe stop for {r}");
+            if timed {
+                let ms = r["arm_stop_ms"]
+                    .as_f64()
+                    .unwrap_or_else(|| panic!("arm never stopped: {r}"));
+                assert!(ms < 5000.0, "arm stop took {ms} ms: {r}");
+            }
+        }
+    }
+}
+
 #[test]
 fn chaos_kills_and_a_hang_are_recovered_with_the_arm_stopped() {
     let defaults = pepper_config::Config::default();
@@ -67,12 +103,9 @@ resume_settle_ms = 300
     );
     let cfg = write_config("chaos", &toml);
     let cfg_s = path_str(&cfg);
-    let mut chaos = Spawned::new(
-        &bin_dir().join("pepper"),
+    let (ok, v) = run_chaos(
+        &cfg_s,
         &[
-            "chaos",
-            "--config",
-            &cfg_s,
             "--seed",
             "11",
             "--kills",
@@ -81,42 +114,18 @@ resume_settle_ms = 300
             "200",
             "--max-gap-ms",
             "1500",
-            "--json",
         ],
-        &repo_root(),
+        Duration::from_secs(600),
     );
-    let status = chaos.wait_exit(Duration::from_secs(600));
-    chaos.drain(Duration::from_secs(5));
-    let line = chaos
-        .seen
-        .iter()
-        .find(|l| l.starts_with('{'))
-        .unwrap_or_else(|| panic!("no JSON report (exit {status})"))
-        .clone();
-    let v: serde_json::Value = serde_json::from_str(&line).expect("json");
-    eprintln!("chaos report: {v}");
     assert_eq!(v["not_recovered"], 0, "every stage came back");
     assert_eq!(v["sigstops"], 1, "one hang");
-    for r in v["rounds"].as_array().expect("rounds") {
-        let stage = r["stage"].as_str().unwrap_or("?");
-        let must_stop =
-            matches!(stage, "hwio" | "planning" | "sim") || r["signal"] == "SIGSTOP" || r["mid_pick"] == true;
-        if must_stop {
-            assert_eq!(r["stop_issued"], true, "no safe stop for {r}");
-            if stages.contains(&"hwio") {
-                let ms = r["arm_stop_ms"]
-                    .as_f64()
-                    .unwrap_or_else(|| panic!("arm never stopped: {r}"));
-                assert!(ms < 5000.0, "arm stop took {ms} ms: {r}");
-            }
-        }
-    }
+    assert_arm_stopped_when_needed(&v, stages.contains(&"hwio"));
     if stages.contains(&"planning") {
         assert_eq!(v["duplicate_picks"], 0);
         assert_eq!(v["lost_records"], 0);
         assert_eq!(v["harvest_log_integrity"], "ok");
     }
-    assert!(status.success(), "pepper chaos failed: {v}");
+    assert!(ok, "pepper chaos failed: {v}");
 }
 
 /// With the simulated world in the graph (it hosts both emulators), chaos also kills the world:
@@ -160,12 +169,9 @@ max_restarts = 100
     );
     let cfg = write_config("chaossim", &toml);
     let cfg_s = path_str(&cfg);
-    let mut chaos = Spawned::new(
-        &bin_dir().join("pepper"),
+    let (ok, v) = run_chaos(
+        &cfg_s,
         &[
-            "chaos",
-            "--config",
-            &cfg_s,
             "--seed",
             "5",
             "--kills",
@@ -174,20 +180,9 @@ max_restarts = 100
             "300",
             "--max-gap-ms",
             "1000",
-            "--json",
         ],
-        &repo_root(),
+        Duration::from_secs(600),
     );
-    let status = chaos.wait_exit(Duration::from_secs(600));
-    chaos.drain(Duration::from_secs(5));
-    let line = chaos
-        .seen
-        .iter()
-        .find(|l| l.starts_with('{'))
-        .unwrap_or_else(|| panic!("no JSON report (exit {status})"))
-        .clone();
-    let v: serde_json::Value = serde_json::from_str(&line).expect("json");
-    eprintln!("chaos report: {v}");
     assert_eq!(v["not_recovered"], 0, "every stage came back");
     let rounds = v["rounds"].as_array().expect("rounds");
     assert!(rounds.iter().any(|r| r["stage"] == "sim"), "the world was killed");
@@ -198,7 +193,7 @@ max_restarts = 100
     }
     assert_eq!(v["lost_records"], 0);
     assert_eq!(v["harvest_log_integrity"], "ok");
-    assert!(status.success(), "pepper chaos failed: {v}");
+    assert!(ok, "pepper chaos failed: {v}");
 }
 
 /// Chaos during a real simulated harvest: the shipped `config/sim.toml` graph (the detector
@@ -220,12 +215,9 @@ fn chaos_during_a_real_harvest_loses_nothing_and_the_field_is_finished() {
     set(&mut cfg, "supervisor", "startup_timeout_ms", 60_000i64.into());
     let cfg_path = write_config("chaosharvest", &toml::to_string(&cfg).expect("toml"));
     let cfg_s = path_str(&cfg_path);
-    let mut chaos = Spawned::new(
-        &bin_dir().join("pepper"),
+    let (ok, v) = run_chaos(
+        &cfg_s,
         &[
-            "chaos",
-            "--config",
-            &cfg_s,
             "--seed",
             "3",
             "--kills",
@@ -236,21 +228,10 @@ fn chaos_during_a_real_harvest_loses_nothing_and_the_field_is_finished() {
             "2000",
             "--finish-timeout-s",
             "300",
-            "--json",
         ],
-        &repo_root(),
+        Duration::from_secs(900),
     );
-    let status = chaos.wait_exit(Duration::from_secs(900));
-    chaos.drain(Duration::from_secs(5));
-    let line = chaos
-        .seen
-        .iter()
-        .find(|l| l.starts_with('{'))
-        .unwrap_or_else(|| panic!("no JSON report (exit {status})"))
-        .clone();
-    let v: serde_json::Value = serde_json::from_str(&line).expect("json");
-    eprintln!("chaos report: {v}");
-    assert!(status.success(), "pepper chaos failed: {v}");
+    assert!(ok, "pepper chaos failed: {v}");
     assert_eq!(v["not_recovered"], 0, "every stage came back");
     assert!(
         v["attempts_seen"].as_u64().unwrap_or(0) >= 1,
@@ -263,16 +244,7 @@ fn chaos_during_a_real_harvest_loses_nothing_and_the_field_is_finished() {
         v["harvest_completed"], true,
         "the field was finished after the blows"
     );
-    for r in v["rounds"].as_array().expect("rounds") {
-        let stage = r["stage"].as_str().unwrap_or("?");
-        if matches!(stage, "hwio" | "planning" | "sim") || r["signal"] == "SIGSTOP" || r["mid_pick"] == true {
-            assert_eq!(r["stop_issued"], true, "no safe stop for {r}");
-            let ms = r["arm_stop_ms"]
-                .as_f64()
-                .unwrap_or_else(|| panic!("arm never stopped: {r}"));
-            assert!(ms < 5000.0, "arm stop took {ms} ms: {r}");
-        }
-    }
+    assert_arm_stopped_when_needed(&v, true);
     // Ground truth: the field's own harvest events; no fruit leaves the plant twice, and every
     // success in the log is one of them.
     let events = std::fs::read_to_string(dir.join("truth.events.jsonl")).unwrap_or_default();
