@@ -181,6 +181,33 @@ pub fn score_trial(
     (fruits, cycles)
 }
 
+/// A moved pick's target against the nearest true junction (first frame), base frame.
+#[derive(Debug, Clone, PartialEq)]
+pub struct AimError {
+    pub success: bool,
+    /// target - junction, mm (x lateral, y along the approach, z vertical at the default
+    /// picking orientation).
+    pub delta_mm: [f64; 3],
+}
+
+/// The aim of every pick that moved the arm (not refused), against the nearest junction.
+pub fn aim_errors(truth: &[TruthFruit], attempts: &[AttemptRecord]) -> Vec<AimError> {
+    attempts
+        .iter()
+        .filter(|a| matches!(a.outcome.as_deref(), Some("success" | "failed")))
+        .filter_map(|a| {
+            let f = truth.iter().min_by(|x, y| {
+                dist(&x.junction_base_mm, &a.target_base_mm)
+                    .total_cmp(&dist(&y.junction_base_mm, &a.target_base_mm))
+            })?;
+            Some(AimError {
+                success: a.outcome.as_deref() == Some("success"),
+                delta_mm: [0, 1, 2].map(|k| a.target_base_mm[k] - f.junction_base_mm[k]),
+            })
+        })
+        .collect()
+}
+
 /// Per occlusion level and over all: counts and rates in percent (`None` with nothing to
 /// divide by).
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -319,6 +346,7 @@ pub struct Trial {
     pub fruits: Vec<FruitResult>,
     pub cycles: Vec<CycleTimes>,
     pub attempts: usize,
+    pub aim: Vec<AimError>,
     /// Frame capture to the track list published, ms, per list with tracks.
     pub capture_to_tracks_ms: Vec<f64>,
     /// Frame capture to planning having decided on the list (its latency statistic, measured
@@ -480,6 +508,7 @@ fn run_trial(
     let truth = read_first_frame_truth(&dir.join("truth.jsonl"))?;
     let field = read_field_events(&dir.join("truth.events.jsonl"))?;
     let (fruits, cycles) = score_trial(&truth, &attempts, &field);
+    let aim = aim_errors(&truth, &attempts);
     // The per-frame truth is large and regenerable from the seed; the rest stays for audit.
     let _ = std::fs::remove_file(dir.join("truth.jsonl"));
     Ok(Trial {
@@ -490,6 +519,7 @@ fn run_trial(
         fruits,
         cycles,
         attempts: attempts.len(),
+        aim,
         capture_to_tracks_ms,
         planning_p50_ms,
     })
@@ -712,6 +742,42 @@ fn write_report(opts: &EvalHarvestOptions, variants: &[Variant], trials: &[Trial
             lat.len(),
             ms(p50),
         ));
+        let aims: Vec<&AimError> = ts.iter().flat_map(|t| t.aim.iter()).collect();
+        let aim_row = |ok: bool| -> (usize, [Option<f64>; 5]) {
+            let sel: Vec<&&AimError> = aims.iter().filter(|a| a.success == ok).collect();
+            let col = |k: usize| -> Vec<f64> { sel.iter().map(|a| a.delta_mm[k]).collect() };
+            let norm: Vec<f64> = sel
+                .iter()
+                .map(|a| a.delta_mm.iter().map(|d| d * d).sum::<f64>().sqrt())
+                .collect();
+            (
+                sel.len(),
+                [
+                    percentile(&col(0), 50.0),
+                    percentile(&col(1), 50.0),
+                    percentile(&col(2), 50.0),
+                    percentile(&norm, 50.0),
+                    percentile(&norm, 95.0),
+                ],
+            )
+        };
+        md.push_str(
+            "Aim of the picks that moved the arm, target minus the nearest true junction (first frame; base \
+             frame, mm; y is the approach axis: the jaws close on what is within +-10 mm along it, +-9.5 mm \
+             across (x) and +-8 mm vertically (z)):\n\n| picks | n | median x | median y | median z | median distance | p95 distance |\n| --- | ---: | ---: | ---: | ---: | ---: | ---: |\n",
+        );
+        for (name, ok) in [("successful", true), ("failed", false)] {
+            let (n, r) = aim_row(ok);
+            md.push_str(&format!(
+                "| {name} | {n} | {} | {} | {} | {} | {} |\n",
+                ms(r[0]),
+                ms(r[1]),
+                ms(r[2]),
+                ms(r[3]),
+                ms(r[4])
+            ));
+        }
+        md.push('\n');
         bars.push((v.name.to_string(), [0, 1, 2, 3].map(|i| rows[i].success_rate())));
         js.insert(
             v.name.into(),
@@ -924,6 +990,30 @@ mod tests {
         std::fs::write(&e, "{oops\n").unwrap();
         assert!(read_field_events(&e).is_err());
         let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn aim_is_measured_to_the_nearest_junction_for_picks_that_moved() {
+        let truth = [fruit(1, 0, 0.0), fruit(2, 0, 100.0)];
+        let attempts = [
+            attempt([95.0, 803.0, 400.0], "failed", [0.0; 8]),
+            attempt([2.0, 800.0, 399.0], "success", [0.0; 8]),
+            attempt([500.0, 800.0, 400.0], "refused", [0.0; 8]),
+        ];
+        let aim = aim_errors(&truth, &attempts);
+        assert_eq!(
+            aim,
+            vec![
+                AimError {
+                    success: false,
+                    delta_mm: [-5.0, 3.0, 0.0]
+                },
+                AimError {
+                    success: true,
+                    delta_mm: [2.0, 0.0, -1.0]
+                },
+            ]
+        );
     }
 
     #[test]
