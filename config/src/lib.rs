@@ -127,6 +127,12 @@ impl Config {
                 format!("{key}: {inner}")
             })
         })?;
+        let mut cfg = cfg;
+        // Validated with the rest below (orthonormal, last row).
+        cfg.planning.read_hand_eye().map_err(|e| ConfigError::Invalid {
+            file: origin.to_path_buf(),
+            errors: vec![e],
+        })?;
         cfg.validate().map_err(|errors| ConfigError::Invalid {
             file: origin.to_path_buf(),
             errors,

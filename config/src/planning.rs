@@ -14,6 +14,10 @@ pub struct PlanningConfig {
     pub harvest_log_path: PathBuf,
     /// Camera pose in the tool frame (hand-eye result), row-major 4x4, mm.
     pub tool_T_camera: [f64; 16],
+    /// When set: the output of `pepper calibrate hand-eye --out FILE` (its `tool_T_camera`),
+    /// read at load and used instead of `tool_T_camera`, so a new calibration needs no config
+    /// edit. Relative to the working directory unless absolute.
+    pub hand_eye_path: Option<PathBuf>,
     /// Picking order: "depth_first" (paper) or "detection_order" (ablation).
     pub order: String,
     /// How often a target whose pick was aborted (fault, safety stop) or refused is tried again
@@ -45,6 +49,7 @@ impl Default for PlanningConfig {
                 0.0, 0.0, 1.0, 40.0, //
                 0.0, 0.0, 0.0, 1.0,
             ],
+            hand_eye_path: None,
             order: "depth_first".into(),
             aborted_retries: 1,
             home_tolerance_mm: 5.0,
@@ -57,6 +62,37 @@ impl Default for PlanningConfig {
 }
 
 impl PlanningConfig {
+    /// Takes `tool_T_camera` from `hand_eye_path` when it is set.
+    pub(crate) fn read_hand_eye(&mut self) -> Result<(), crate::FieldError> {
+        let Some(path) = &self.hand_eye_path else {
+            return Ok(());
+        };
+        let fail = |message: String| crate::FieldError {
+            key: "planning.hand_eye_path".into(),
+            message,
+        };
+        let text = std::fs::read_to_string(path).map_err(|e| {
+            fail(format!(
+                "cannot read {}: {e} (write it with `pepper calibrate hand-eye --out`)",
+                path.display()
+            ))
+        })?;
+        let v: serde_json::Value =
+            serde_json::from_str(&text).map_err(|e| fail(format!("{} is not JSON: {e}", path.display())))?;
+        let m = v["tool_T_camera"]
+            .as_array()
+            .filter(|a| a.len() == 16)
+            .ok_or_else(|| fail(format!("{} has no 16-number `tool_T_camera`", path.display())))?;
+        let mut t = [0.0; 16];
+        for (dst, x) in t.iter_mut().zip(m) {
+            *dst = x
+                .as_f64()
+                .ok_or_else(|| fail(format!("{}: `tool_T_camera` holds a non-number", path.display())))?;
+        }
+        self.tool_T_camera = t;
+        Ok(())
+    }
+
     pub(crate) fn validate(&self, v: &mut Validator) {
         v.range_u32(
             "planning.frames_without_targets_to_finish",
@@ -146,5 +182,46 @@ mod tests {
         assert!(e.contains("planning.home_tolerance_mm"), "{e}");
         let e = errors("[planning]\ntool_T_camera = [-1,0,0,0, 0,1,0,0, 0,0,1,0, 0,0,0,1]\n");
         assert!(e.contains("reflection"), "{e}");
+    }
+
+    #[test]
+    fn the_hand_eye_file_replaces_the_camera_mount_and_bad_files_are_named() {
+        let dir = std::env::temp_dir().join(format!("pepper-config-he-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let good = dir.join("he.json");
+        std::fs::write(
+            &good,
+            r#"{"method":"park","tool_T_camera":[1,0,0,1.5, 0,1,0,-61, 0,0,1,42, 0,0,0,1],"residuals":{}}"#,
+        )
+        .unwrap();
+        let c = crate::Config::from_toml_str(
+            &format!("[planning]\nhand_eye_path = {:?}\n", good.display().to_string()),
+            std::path::Path::new("t.toml"),
+        )
+        .expect("valid");
+        assert_eq!(c.planning.tool_T_camera[3], 1.5);
+        assert_eq!(c.planning.tool_T_camera[7], -61.0);
+        let cases = [
+            ("missing.json", None, "cannot read"),
+            ("notjson.json", Some("{oops"), "not JSON"),
+            ("short.json", Some(r#"{"tool_T_camera":[1,0,0]}"#), "16-number"),
+            (
+                "skew.json",
+                Some(r#"{"tool_T_camera":[2,0,0,0, 0,1,0,0, 0,0,1,0, 0,0,0,1]}"#),
+                "orthonormal",
+            ),
+        ];
+        for (name, body, want) in cases {
+            let p = dir.join(name);
+            if let Some(b) = body {
+                std::fs::write(&p, b).unwrap();
+            }
+            let e = errors(&format!(
+                "[planning]\nhand_eye_path = {:?}\n",
+                p.display().to_string()
+            ));
+            assert!(e.contains(want), "{name}: {e}");
+        }
+        let _ = std::fs::remove_dir_all(&dir);
     }
 }

@@ -50,7 +50,7 @@ fn collect_on_the_fr5_emulator_then_calibrate_recovers_the_true_hand_eye() {
         &pepper_planning::pose::fr5_pose_to_isometry(&[32.0, -61.0, 44.0, 5.0, -3.0, 12.0]).expect("pose"),
     );
     let toml = format!(
-        "[arm]\ncontroller_host = \"127.0.0.1\"\nrpc_port = {}\nstate_port = {}\n\n[planning]\ntool_T_camera = {:?}\n",
+        "[arm]\ncontroller_host = \"127.0.0.1\"\nrpc_port = {}\nstate_port = {}\n\n[sim]\ntool_T_camera_true = {:?}\n",
         emulator.rpc_addr().port(),
         emulator.state_addr().port(),
         truth.to_vec()

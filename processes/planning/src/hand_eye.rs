@@ -579,7 +579,7 @@ pub struct HandEyeArgs {
     /// Where to write the result (default: stdout).
     #[arg(long, value_name = "FILE")]
     pub out: Option<PathBuf>,
-    /// A configuration whose `planning.tool_T_camera` is the truth (the one given to
+    /// A configuration whose `sim.tool_T_camera_true` is the truth (the one given to
     /// `pepper calibrate simulate`): the error of the result against it is reported.
     #[arg(long, value_name = "FILE")]
     pub truth_config: Option<PathBuf>,
@@ -601,8 +601,8 @@ pub fn run_hand_eye(args: &HandEyeArgs) -> anyhow::Result<HandEyeOutputJson> {
     let mut out = solution.to_json(obs.len());
     if let Some(p) = &args.truth_config {
         let cfg = pepper_config::load(p)?;
-        let truth = pose::isometry_from_row_major(&cfg.planning.tool_T_camera)
-            .with_context(|| format!("{}: planning.tool_T_camera", p.display()))?;
+        let truth = pose::isometry_from_row_major(&cfg.sim.tool_T_camera_true)
+            .with_context(|| format!("{}: sim.tool_T_camera_true", p.display()))?;
         let e = TruthError::between(&solution.tool_T_camera, &truth);
         eprintln!(
             "{:?} from {} poses: {:.3} mm, {:.4} deg from the true tool_T_camera of {}",
@@ -866,10 +866,10 @@ mod tests {
             .all(|(a, b)| (a - b).abs() < 1e-12));
         assert_eq!(written.method, HandEyeMethod::Horaud);
         assert_eq!(written.poses, 10);
-        // The truth is the default planning.tool_T_camera: identity rotation, (0, -60, 40) mm.
+        // The truth is the default sim.tool_T_camera_true: (1.2, -61.5, 42) mm, 0.4 deg about x.
         let x = pose::isometry_from_row_major(&written.tool_T_camera).unwrap();
         let truth =
-            pose::isometry_from_row_major(&pepper_config::PlanningConfig::default().tool_T_camera).unwrap();
+            pose::isometry_from_row_major(&pepper_config::SimConfig::default().tool_T_camera_true).unwrap();
         let (mm, deg) = errors(&x, &truth);
         assert!(mm < 2.0 && deg < 0.5, "{mm} mm {deg} deg");
         let reported = written.error_vs_truth.expect("error against the truth");

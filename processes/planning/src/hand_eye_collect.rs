@@ -147,7 +147,8 @@ impl CalibrationArm for Fr5CalibrationArm {
 #[derive(Debug, Clone, clap::Args)]
 pub struct CollectArgs {
     /// The configuration: the controller (`arm.*`, the emulator on loopback), the workspace,
-    /// and the truth of the simulated board observations (`planning.tool_T_camera`).
+    /// and the truth of the simulated board observations (`sim.tool_T_camera_true`, the
+    /// simulator's camera mount).
     #[arg(long, value_name = "FILE", default_value = pepper_config::DEFAULT_CONFIG_PATH)]
     pub config: PathBuf,
     /// Where to write the observations (the input of `pepper calibrate hand-eye`).
@@ -198,7 +199,7 @@ pub fn run_collect(args: &CollectArgs) -> anyhow::Result<Collection> {
     if !(args.speed_percent.is_finite() && (1.0..=100.0).contains(&args.speed_percent)) {
         anyhow::bail!("--speed-percent must be 1 to 100; got {}", args.speed_percent);
     }
-    let truth = pose::isometry_from_row_major(&cfg.planning.tool_T_camera)?;
+    let truth = pose::isometry_from_row_major(&cfg.sim.tool_T_camera_true)?;
     let noise = SimNoise {
         camera_translation_mm: args.camera_noise_mm,
         camera_rotation_deg: args.camera_noise_deg,
@@ -219,7 +220,7 @@ pub fn run_collect(args: &CollectArgs) -> anyhow::Result<Collection> {
     crate::hand_eye::write_observations(&args.out, &collection.observations)?;
     eprintln!(
         "wrote {} observations to {} ({} candidate poses outside the workspace, {} refused); \
-         the truth is planning.tool_T_camera of {}",
+         the truth is sim.tool_T_camera_true of {}",
         collection.observations.len(),
         args.out.display(),
         collection.outside_workspace,

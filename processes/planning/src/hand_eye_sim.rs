@@ -157,7 +157,7 @@ impl SimulatedCollector {
 /// A board 450 mm in front of the camera at the default initial pose, facing it.
 pub fn default_base_T_board(cfg: &pepper_config::Config) -> anyhow::Result<Isometry3<f64>> {
     let home = crate::pose::fr5_pose_to_isometry(&cfg.arm.initial_pose)?;
-    let tool_T_camera = crate::pose::isometry_from_row_major(&cfg.planning.tool_T_camera)?;
+    let tool_T_camera = crate::pose::isometry_from_row_major(&cfg.sim.tool_T_camera_true)?;
     let base_T_camera = home * tool_T_camera;
     // Board frame: origin on the optical axis, Z towards the camera, X along the camera's X.
     let camera_T_board = Isometry3::from_parts(
@@ -168,13 +168,13 @@ pub fn default_base_T_board(cfg: &pepper_config::Config) -> anyhow::Result<Isome
 }
 
 /// `pepper calibrate simulate`: writes simulated observations for `pepper calibrate hand-eye`.
-/// The truth is `planning.tool_T_camera` of the configuration.
+/// The truth is `sim.tool_T_camera_true` of the configuration (the simulator's camera mount).
 #[derive(Debug, Clone, clap::Args)]
 pub struct CalibrateSimArgs {
     /// Where to write the observations (OpenCV names, metres).
     #[arg(long, value_name = "FILE")]
     pub out: PathBuf,
-    /// The configuration whose `planning.tool_T_camera` is the truth (default: built-in).
+    /// The configuration whose `sim.tool_T_camera_true` is the truth (default: built-in).
     #[arg(long, value_name = "FILE")]
     pub config: Option<PathBuf>,
     #[arg(long, default_value_t = 15)]
@@ -212,12 +212,12 @@ pub fn run_calibrate_sim(args: &CalibrateSimArgs) -> anyhow::Result<()> {
             anyhow::bail!("{name} must be a finite number >= 0; got {v}");
         }
     }
-    let truth = crate::pose::isometry_from_row_major(&cfg.planning.tool_T_camera)?;
+    let truth = crate::pose::isometry_from_row_major(&cfg.sim.tool_T_camera_true)?;
     let collector = SimulatedCollector::new(truth, default_base_T_board(&cfg)?, noise, args.seed);
     let obs = collector.collect(args.poses);
     crate::hand_eye::write_observations(&args.out, &obs)?;
     eprintln!(
-        "wrote {} simulated observations to {} (truth: planning.tool_T_camera)",
+        "wrote {} simulated observations to {} (truth: sim.tool_T_camera_true)",
         obs.len(),
         args.out.display()
     );
