@@ -36,12 +36,12 @@ def main() -> None:
     model = YOLO(args.model, task="detect")
     img = cv2.imread(args.image)  # decoded once, outside the timing, like the Rust bench
     for _ in range(3):
-        model.predict(img, imgsz=imgsz, verbose=False, device="cpu")
+        model.predict(img, imgsz=imgsz, conf=0.25, iou=0.45, verbose=False, device="cpu")
     pre, net, post, total = [], [], [], []
     n = 0
     for _ in range(args.runs):
         t = time.perf_counter()
-        r = model.predict(img, imgsz=imgsz, verbose=False, device="cpu")[0]
+        r = model.predict(img, imgsz=imgsz, conf=0.25, iou=0.45, verbose=False, device="cpu")[0]
         total.append((time.perf_counter() - t) * 1e3)
         pre.append(r.speed["preprocess"])
         net.append(r.speed["inference"])
