@@ -266,9 +266,25 @@ mod tests {
     #[test]
     fn shipped_files_are_valid() {
         let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+        let repo = root.parent().expect("repo root");
         for f in ["sim.toml", "field.toml"] {
             let p = root.join(f);
-            load(&p).unwrap_or_else(|e| panic!("{f}: {e}"));
+            // Paths in a config are relative to the working directory, the repo root for the
+            // shipped files; unit tests run in this crate's folder, so anchor the one path
+            // that is read at load.
+            let text = std::fs::read_to_string(&p).expect("shipped file");
+            let mut t: toml::Table = text.parse().expect("toml");
+            if let Some(pl) = t.get_mut("planning").and_then(|v| v.as_table_mut()) {
+                if let Some(he) = pl
+                    .get("hand_eye_path")
+                    .and_then(|v| v.as_str())
+                    .map(str::to_owned)
+                {
+                    pl.insert("hand_eye_path".into(), repo.join(he).display().to_string().into());
+                }
+            }
+            let text = toml::to_string(&t).expect("toml");
+            Config::from_toml_str(&text, &p).unwrap_or_else(|e| panic!("{f}: {e}"));
         }
     }
 }
