@@ -14,6 +14,7 @@ use anyhow::{anyhow, Context};
 use nix::sys::signal::{kill, Signal};
 use nix::unistd::Pid;
 use pepper_config::Config;
+use pepper_planning::freeze::distance_mm;
 use pepper_shared_types::ipc::{create_named_node, MessageSubscriber};
 use pepper_shared_types::time::monotonic_ns;
 use pepper_shared_types::{ArmState, PickPhase, StageId};
@@ -381,7 +382,7 @@ fn drive(
 }
 
 /// The harvest log's latest run was ended by planning as complete.
-fn field_complete(config: &Config) -> bool {
+pub(crate) fn field_complete(config: &Config) -> bool {
     pepper_planning::harvest_log::HarvestLog::open_read_only(&config.planning.harvest_log_path)
         .and_then(|l| l.latest_run())
         .map(|r| r.end_reason.as_deref() == Some("complete"))
@@ -487,7 +488,7 @@ impl LogSnapshot {
             let again = attempts[..i].iter().any(|b| {
                 b.run_id == a.run_id
                     && b.outcome.as_deref() == Some("success")
-                    && dist(&b.target_base_mm, &a.target_base_mm) < radius
+                    && distance_mm(&b.target_base_mm, &a.target_base_mm) < radius
             });
             if again {
                 duplicates += 1;
@@ -498,10 +499,6 @@ impl LogSnapshot {
         report.lost_records = Some(self.lost + open);
         report.log_integrity = Some(integrity);
     }
-}
-
-fn dist(a: &[f64; 3], b: &[f64; 3]) -> f64 {
-    ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
 }
 
 /// p50, p99 and max in milliseconds (`None` without samples).

@@ -7,8 +7,10 @@
 //! truth, pepper-sim's field events), never from pipeline messages. Scoring is plain code
 //! ([`score_trial`]); the driver only runs trials and collects their files.
 
+use crate::chaos::field_complete;
 use crate::supervise::{run, RunOptions};
 use anyhow::{anyhow, Context};
+use pepper_planning::freeze::distance_mm;
 use pepper_planning::harvest_log::{AttemptRecord, HarvestLog};
 use pepper_shared_types::ipc::{create_named_node, MessageSubscriber};
 use pepper_shared_types::{services, StageId, StageStats, TrackList};
@@ -127,10 +129,6 @@ pub struct FruitResult {
 /// and gripping, depositing and returning.
 pub type CycleTimes = [f64; 3];
 
-fn dist(a: &[f64; 3], b: &[f64; 3]) -> f64 {
-    (0..3).map(|k| (a[k] - b[k]).powi(2)).sum::<f64>().sqrt()
-}
-
 /// Scores one trial. The harvest log's phase times are robot time already: hwio stretches
 /// what it measures by `sim.time_scale` when the emulators run faster than real.
 pub fn score_trial(
@@ -143,7 +141,7 @@ pub fn score_trial(
     for a in attempts {
         let nearest = truth
             .iter()
-            .map(|f| (f.fruit_id, dist(&f.junction_base_mm, &a.target_base_mm)))
+            .map(|f| (f.fruit_id, distance_mm(&f.junction_base_mm, &a.target_base_mm)))
             .filter(|(_, d)| *d <= MATCH_RADIUS_MM)
             .min_by(|x, y| x.1.total_cmp(&y.1));
         if let Some((id, _)) = nearest {
@@ -197,8 +195,8 @@ pub fn aim_errors(truth: &[TruthFruit], attempts: &[AttemptRecord]) -> Vec<AimEr
         .filter(|a| matches!(a.outcome.as_deref(), Some("success" | "failed")))
         .filter_map(|a| {
             let f = truth.iter().min_by(|x, y| {
-                dist(&x.junction_base_mm, &a.target_base_mm)
-                    .total_cmp(&dist(&y.junction_base_mm, &a.target_base_mm))
+                distance_mm(&x.junction_base_mm, &a.target_base_mm)
+                    .total_cmp(&distance_mm(&y.junction_base_mm, &a.target_base_mm))
             })?;
             Some(AimError {
                 success: a.outcome.as_deref() == Some("success"),
@@ -471,17 +469,15 @@ fn run_trial(
             continue;
         }
         last_log_check = Instant::now();
-        let Ok(log) = HarvestLog::open_read_only(&db) else {
-            continue;
-        };
-        let Ok(r) = log.latest_run() else { continue };
-        if r.end_reason.as_deref() == Some("complete") {
+        if field_complete(&config) {
             completed = true;
             break;
         }
         if last_note.elapsed() > Duration::from_secs(10) {
             last_note = Instant::now();
-            let a = log.attempts(r.run_id).unwrap_or_default();
+            let a = HarvestLog::open_read_only(&db)
+                .and_then(|log| log.latest_run().and_then(|r| log.attempts(r.run_id)))
+                .unwrap_or_default();
             let ok = a
                 .iter()
                 .filter(|a| a.outcome.as_deref() == Some("success"))

@@ -54,6 +54,14 @@ pub fn free_port() -> u16 {
         .expect("a free loopback port")
 }
 
+/// An empty temporary directory of this test process (removed first if a run left it).
+pub fn fresh_temp_dir(test: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("pepper-{test}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    dir
+}
+
 /// Writes a config file into a fresh temporary directory and returns its path.
 pub fn write_config(test: &str, toml: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("pepper-test-{}-{}", std::process::id(), test));

@@ -203,9 +203,7 @@ max_restarts = 100
 #[test]
 fn chaos_during_a_real_harvest_loses_nothing_and_the_field_is_finished() {
     let ns = unique_namespace("chaosharvest");
-    let dir = std::env::temp_dir().join(format!("pepper-chaos-harvest-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).expect("temp dir");
+    let dir = fresh_temp_dir("chaos-harvest");
     let mut cfg = shipped_sim_config(&ns, &dir);
     let set = set_config_key;
     set(&mut cfg, "sim", "plants", 2i64.into());

@@ -23,9 +23,7 @@ fn iou(a: [f64; 4], b: [f64; 4]) -> f64 {
 fn the_running_graph_detects_the_visible_unoccluded_junctions() {
     init_logging();
     let ns = unique_namespace("detecte2e");
-    let dir = std::env::temp_dir().join(format!("pepper-detect-e2e-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).expect("temp dir");
+    let dir = fresh_temp_dir("detect-e2e");
     let mut cfg = shipped_sim_config(&ns, &dir);
     // No planning or hwio: the arm stays at the initial pose and the view stays put.
     let stages: Vec<toml::Value> = ["sim", "capture", "inference"]

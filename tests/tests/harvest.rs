@@ -28,9 +28,7 @@ fn tally(db: &std::path::Path, world: &Option<SimWorldState>) -> (Vec<AttemptRec
 fn simulated_harvest_picks_real_fruit_through_every_process() {
     init_logging();
     let ns = unique_namespace("harvest");
-    let dir = std::env::temp_dir().join(format!("pepper-harvest-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).expect("temp dir");
+    let dir = fresh_temp_dir("harvest");
     let db = dir.join("harvest.sqlite");
     // The shipped sim.toml; a smaller field and a faster arm keep the run short.
     let mut cfg = shipped_sim_config(&ns, &dir);
