@@ -1,22 +1,30 @@
-//! Render benchmark: 1280x720 color + aligned Z16 depth of the default field on one thread.
-//! Run with `cargo bench -p pepper-sim --bench render` (add `taskset -c 0` to pin a core).
-//! Prints frames per second for a still camera (the arm at a pose, wind moving the plants),
-//! a moving camera (the static layer rebuilt every frame) and the parts on their own.
+//! Render benchmark: 1280x720 color + aligned Z16 depth of the default field on one thread,
+//! the reference renderer (the one before the fast path) and the fast path side by side in
+//! one run. Run with `cargo bench -p pepper-sim --bench render` (add `taskset -c 0` to pin a
+//! core; `FRAMES=N` sets the frames per case, default 120).
+//!
+//! Both paths render the same frames, interleaved frame by frame (so a change in the
+//! machine's load hits both alike), for a still camera (the arm at a pose, wind moving the
+//! plants) and a moving camera (a slow approach, so the static layer is redrawn every frame).
+//! Figures are this thread's CPU time: on a loaded machine wall time includes waiting for a
+//! core, thread CPU time is what one core spends on the frame.
 
 use pepper_sim::cli::SimCamera;
 use pepper_sim::math::{self, Pose};
-use pepper_sim::truth;
+use pepper_sim::render::RenderPath;
 use pepper_sim::World;
 use std::time::Instant;
 
-fn stats(mut ms: Vec<f64>) -> (f64, f64, f64) {
-    ms.sort_by(|a, b| a.total_cmp(b));
-    let mean = ms.iter().sum::<f64>() / ms.len() as f64;
-    (mean, ms[ms.len() / 2], ms[ms.len() * 95 / 100])
+fn mean(v: &[f64]) -> f64 {
+    v.iter().sum::<f64>() / v.len().max(1) as f64
 }
 
-/// CPU time of this thread, ms: on a loaded machine wall time includes waiting for a core,
-/// thread CPU time is what one core spends on the frame.
+fn p50(v: &[f64]) -> f64 {
+    let mut s = v.to_vec();
+    s.sort_by(|a, b| a.total_cmp(b));
+    s.get(s.len() / 2).copied().unwrap_or(0.0)
+}
+
 fn cpu_ms() -> f64 {
     match nix::time::clock_gettime(nix::time::ClockId::CLOCK_THREAD_CPUTIME_ID) {
         Ok(t) => t.tv_sec() as f64 * 1e3 + t.tv_nsec() as f64 * 1e-6,
@@ -24,12 +32,51 @@ fn cpu_ms() -> f64 {
     }
 }
 
-fn report(name: &str, ms: Vec<f64>) {
-    let (mean, p50, p95) = stats(ms);
-    println!(
-        "{name:<44} mean {mean:6.2} ms  p50 {p50:6.2} ms  p95 {p95:6.2} ms  = {:6.1} FPS (mean)",
-        1000.0 / mean
+/// Thread CPU ms of one frame's render and depth noise, and the wall ms of both.
+#[derive(Default)]
+struct Times {
+    render: Vec<f64>,
+    noise: Vec<f64>,
+    total: Vec<f64>,
+    wall: Vec<f64>,
+}
+
+#[inline(never)]
+fn frame(cam: &mut SimCamera, world: &World, color: &mut [u8], depth: &mut [u8], out: &mut Times) {
+    let wall = Instant::now();
+    let c0 = cpu_ms();
+    let pose = world.state.base_T_camera();
+    cam.renderer.render(world, &pose, world.state.time_s, color);
+    let c1 = cpu_ms();
+    let (w, h) = (cam.renderer.width(), cam.renderer.height());
+    cam.noise.apply(
+        &cam.renderer.inv_z,
+        &cam.renderer.ids,
+        &cam.renderer.spec,
+        w,
+        h,
+        depth,
     );
+    let c2 = cpu_ms();
+    out.render.push(c1 - c0);
+    out.noise.push(c2 - c1);
+    out.total.push(c2 - c0);
+    out.wall.push(wall.elapsed().as_secs_f64() * 1e3);
+}
+
+fn row(name: &str, reference: &[f64], fast: &[f64]) {
+    let (r, f) = (mean(reference), mean(fast));
+    println!(
+        "{name:<34} {r:8.2} {:8.2} {f:8.2} {:8.2} {:7.2}x",
+        p50(reference),
+        p50(fast),
+        r / f
+    );
+}
+
+fn fps_row(name: &str, reference: &[f64], fast: &[f64]) {
+    let (r, f) = (1000.0 / mean(reference), 1000.0 / mean(fast));
+    println!("{name:<34} {r:8.1} {:>8} {f:8.1} {:>8} {:7.2}x", "", "", f / r);
 }
 
 fn main() {
@@ -48,74 +95,77 @@ fn main() {
         world.scene.tris.len(),
         t0.elapsed().as_secs_f64() * 1e3
     );
+    if let Ok(load) = std::fs::read_to_string("/proc/loadavg") {
+        println!("load average at start: {}", load.trim());
+    }
     let spec = pepper_sim::WorldSpec::from_config(&cfg).expect("spec");
-    let mut cam = SimCamera::new(spec.camera, &cfg.sim);
-    let n = 1280 * 720;
+    let mut cams = [RenderPath::Reference, RenderPath::Fast].map(|path| {
+        let mut cam = SimCamera::new(spec.camera, &cfg.sim);
+        cam.renderer.path = path;
+        cam.noise.path = path;
+        cam
+    });
+    let n = spec.camera.width as usize * spec.camera.height as usize;
     let mut color = vec![0u8; n * 3];
     let mut depth = vec![0u8; n * 2];
-    // Warm up (and build the static layer).
-    cam.render_into(&world, &mut color, &mut depth);
+    // Warm up (and build the static layers: twice, since the fast path caches a pose's
+    // layer from its second frame on).
+    for cam in cams.iter_mut() {
+        for _ in 0..2 {
+            cam.render_into(&world, &mut color, &mut depth);
+        }
+    }
 
-    let mut full = Vec::new();
-    let mut full_cpu = Vec::new();
-    let mut render_only = Vec::new();
-    let mut noise_only = Vec::new();
-    let mut tris = 0;
+    // ONLY_FAST=1 skips the reference (for profiling the fast path alone).
+    let skip = std::env::var("ONLY_FAST").is_ok() as usize;
+    let mut still = [Times::default(), Times::default()];
     for k in 0..frames {
         world.state.time_s = k as f64 / 30.0;
-        let a = Instant::now();
-        let cpu0 = cpu_ms();
-        let pose = world.state.base_T_camera();
-        cam.renderer.render(&world, &pose, world.state.time_s, &mut color);
-        let b = Instant::now();
-        cam.noise.apply(
-            &cam.renderer.inv_z,
-            &cam.renderer.ids,
-            &cam.renderer.spec,
-            1280,
-            720,
-            &mut depth,
-        );
-        let c = Instant::now();
-        tris = cam.renderer.stats.triangles_drawn;
-        render_only.push((b - a).as_secs_f64() * 1e3);
-        noise_only.push((c - b).as_secs_f64() * 1e3);
-        full.push((c - a).as_secs_f64() * 1e3);
-        full_cpu.push(cpu_ms() - cpu0);
+        for (cam, t) in cams.iter_mut().zip(still.iter_mut()).skip(skip) {
+            frame(cam, &world, &mut color, &mut depth, t);
+        }
     }
-    println!("swaying triangles drawn per frame: {tris}");
-    report("still camera: render + depth noise (wall)", full);
-    report("still camera: render + depth noise (thread CPU)", full_cpu);
-    report("still camera: render (color, depth, ids)", render_only);
-    report("depth noise model", noise_only);
+    let tris = cams[1].renderer.stats.triangles_drawn;
 
-    let mut moving = Vec::new();
-    let mut moving_cpu = Vec::new();
+    let mut moving = [Times::default(), Times::default()];
     let base = world.state.base_T_tool;
     for k in 0..frames {
         world.state.time_s = k as f64 / 30.0;
         // A slow approach: 1 mm and 0.05 degree per frame.
         let step = Pose::new(math::rot_z((0.05 * k as f64).to_radians()), [0.0, k as f64, 0.0]);
         world.state.base_T_tool = step.compose(&base);
-        let a = Instant::now();
-        let cpu0 = cpu_ms();
-        cam.render_into(&world, &mut color, &mut depth);
-        moving.push(a.elapsed().as_secs_f64() * 1e3);
-        moving_cpu.push(cpu_ms() - cpu0);
+        for (cam, t) in cams.iter_mut().zip(moving.iter_mut()).skip(skip) {
+            frame(cam, &world, &mut color, &mut depth, t);
+        }
     }
-    report("moving camera: render + depth noise (wall)", moving);
-    report("moving camera: render + depth noise (thread CPU)", moving_cpu);
-
     world.state.base_T_tool = base;
+
+    println!("swaying triangles drawn per frame: {tris}; {frames} frames per case");
+    println!(
+        "{:<34} {:>17} {:>17} {:>8}",
+        "thread CPU per frame (ms)", "reference", "fast", "ratio"
+    );
+    println!("{:<34} {:>8} {:>8} {:>8} {:>8}", "", "mean", "p50", "mean", "p50");
+    for (name, [r, f]) in [("still camera", &still), ("moving camera", &moving)] {
+        row(&format!("{name}: render"), &r.render, &f.render);
+        row(&format!("{name}: depth noise"), &r.noise, &f.noise);
+        row(&format!("{name}: render + depth noise"), &r.total, &f.total);
+        fps_row(&format!("{name}: FPS on one core"), &r.total, &f.total);
+        row(&format!("{name}: wall (loaded)"), &r.wall, &f.wall);
+    }
+
     let mut gt = Vec::new();
     for k in 0..frames.min(60) {
         world.state.time_s = k as f64 / 30.0;
-        cam.render_into(&world, &mut color, &mut depth);
+        cams[1].render_into(&world, &mut color, &mut depth);
         let a = Instant::now();
-        let t = cam.truth(&world, k as u64);
+        let t = cams[1].truth(&world, k as u64);
         std::hint::black_box(&t);
         gt.push(a.elapsed().as_secs_f64() * 1e3);
     }
-    report("ground truth per frame", gt);
-    let _ = truth::box_window;
+    println!(
+        "ground truth per frame: mean {:.2} ms, p50 {:.2} ms",
+        mean(&gt),
+        p50(&gt)
+    );
 }

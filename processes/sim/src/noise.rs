@@ -14,7 +14,7 @@
 //!   `outlier_patch_px` pushed 10-40 % nearer or farther; patches start so that the share of
 //!   affected pixels is `outlier_rate`.
 
-use crate::render::depth_mm;
+use crate::render::{depth_mm, RenderPath};
 use pepper_config::DepthNoiseConfig;
 
 /// What the noise model did to one frame (for tests and statistics).
@@ -42,6 +42,65 @@ impl FastRng {
         let t = (self.0 as u128).wrapping_mul((self.0 ^ 0xE703_7ED1_A0B4_28DB) as u128);
         ((t >> 64) as u64) ^ (t as u64)
     }
+}
+
+/// Valid pixels to pass before the next outlier patch starts, for a per-pixel rate `p`:
+/// `floor(ln U / ln(1 - p))`, geometric like the gap between successes of Bernoulli trials.
+fn geometric_skip(rng: &mut FastRng, p: f64) -> u64 {
+    if p <= 0.0 {
+        return u64::MAX;
+    }
+    if p >= 1.0 {
+        return 0;
+    }
+    // U in (0, 1]: never ln 0.
+    let u = ((rng.next() >> 11) + 1) as f64 / (1u64 << 53) as f64;
+    let k = (u.ln() / (-p).ln_1p()).floor();
+    if k >= u64::MAX as f64 {
+        u64::MAX
+    } else {
+        k as u64
+    }
+}
+
+/// Pixels per block of the Gaussian pass (a power of two; tables are whole blocks).
+const GAUSS_BLOCK: usize = 64;
+
+/// Depth plus Gaussian error (`g` standard normal samples, sigma = `k_sigma` z^2), rounded
+/// to Z16 where the clean depth is in range and 0 elsewhere, written little-endian into `out`
+/// (up to one block); returns the counts of pixels with depth and in range. Fixed-size blocks
+/// and no short-circuit logic, so that it compiles to vector code.
+#[inline(always)]
+fn noisy_block(
+    depth: &[f32],
+    g: &[f32; GAUSS_BLOCK],
+    k_sigma: f32,
+    zmin: f32,
+    zmax: f32,
+    out: &mut [u8],
+) -> (u64, u64) {
+    let mut z = [0.0f32; GAUSS_BLOCK];
+    z[..depth.len()].copy_from_slice(depth);
+    let mut z16 = [0u16; GAUSS_BLOCK];
+    let (mut seen, mut valid) = (0u32, 0u32);
+    for j in 0..GAUSS_BLOCK {
+        let zj = z[j];
+        let some = zj > 0.0;
+        let ok = some & (zj >= zmin) & (zj <= zmax);
+        let v = round_to_u16(zj + g[j] * k_sigma * zj * zj);
+        seen += some as u32;
+        valid += ok as u32;
+        z16[j] = if ok { v.to_le() } else { 0 };
+    }
+    out.copy_from_slice(&bytemuck::cast_slice::<u16, u8>(&z16)[..2 * depth.len()]);
+    (seen as u64, valid as u64)
+}
+
+/// Round to the nearest mm (ties to even) and saturate to Z16: adding 2^23 leaves the integer
+/// in the low mantissa bits, which vectorises where a float-to-int conversion does not.
+#[inline(always)]
+fn round_to_u16(v: f32) -> u16 {
+    (v.max(0.0).min(65535.0) + 8_388_608.0).to_bits() as u16
 }
 
 /// Standard normal quantile (Acklam's rational approximation, |error| < 1.2e-9).
@@ -94,11 +153,17 @@ const NORMAL_BITS: u32 = 16;
 
 pub struct DepthNoise {
     pub config: DepthNoiseConfig,
+    /// `Fast` everywhere; `Reference` is the model before the fast pass (the benchmark's
+    /// baseline and the tests' comparison).
+    pub path: RenderPath,
     rng: FastRng,
     /// Standard normal values at the centres of 2^16 equal-probability bins.
     normal: Vec<f32>,
     depth: Vec<f32>,
     edge: Vec<u8>,
+    grown: Vec<u8>,
+    /// Standard normal samples of the fast Gaussian pass.
+    gauss: Vec<f32>,
     events: Vec<(usize, f32)>,
 }
 
@@ -110,10 +175,13 @@ impl DepthNoise {
             .collect();
         Self {
             config,
+            path: RenderPath::default(),
             rng: FastRng(seed ^ 0x6E6F_6973_6521),
             normal,
             depth: Vec::new(),
             edge: Vec::new(),
+            grown: Vec::new(),
+            gauss: Vec::new(),
             events: Vec::new(),
         }
     }
@@ -127,6 +195,22 @@ impl DepthNoise {
     /// Writes little-endian Z16 (mm) into `out_z16` from a clean `1/z` buffer, the part ids
     /// and the specular flags of the same render.
     pub fn apply(
+        &mut self,
+        inv_z: &[f32],
+        ids: &[u16],
+        spec: &[u8],
+        width: usize,
+        height: usize,
+        out_z16: &mut [u8],
+    ) -> NoiseStats {
+        match self.path {
+            RenderPath::Reference => self.apply_reference(inv_z, ids, spec, width, height, out_z16),
+            RenderPath::Fast => self.apply_fast(inv_z, spec, width, height, out_z16),
+        }
+    }
+
+    /// The model as first written: one generator draw per decision.
+    fn apply_reference(
         &mut self,
         inv_z: &[f32],
         ids: &[u16],
@@ -150,7 +234,7 @@ impl DepthNoise {
             }
             return stats;
         }
-        self.mark_edges(width, height, cfg.edge_step_mm as f32, cfg.edge_band_px);
+        self.mark_edges_reference(width, height, cfg.edge_step_mm as f32, cfg.edge_band_px);
         let (zmin, zmax) = (
             (cfg.min_depth_m * 1000.0) as f32,
             (cfg.max_depth_m * 1000.0) as f32,
@@ -239,6 +323,260 @@ impl DepthNoise {
         stats
     }
 
+    /// The same model in cheaper steps (statistically the same, not draw for draw):
+    ///
+    /// 1. The Gaussian error of every pixel comes from a table of standard normal samples
+    ///    (drawn once, twice as long as a frame), read in order from a random start per frame:
+    ///    no two pixels of a frame share a sample, and frames read different samples. This
+    ///    pass has no branch and no generator draw, streams through memory, and the compiler
+    ///    vectorises it.
+    /// 2. Only edge and specular pixels (a few percent) draw from the generator, with the
+    ///    reference's decisions: edge hole, else maybe a flying pixel; specular hole.
+    /// 3. Outlier patches start after geometric skips over the frame (the gap between
+    ///    successes of Bernoulli trials of rate p), kept where the pixel has in-range depth:
+    ///    the same process as the reference's one trial per valid pixel, without a draw each.
+    fn apply_fast(
+        &mut self,
+        inv_z: &[f32],
+        spec: &[u8],
+        width: usize,
+        height: usize,
+        out_z16: &mut [u8],
+    ) -> NoiseStats {
+        let n = width * height;
+        debug_assert!(inv_z.len() == n && spec.len() == n && out_z16.len() == 2 * n);
+        let mut stats = NoiseStats::default();
+        self.depth.resize(n, 0.0);
+        for (d, iz) in self.depth.iter_mut().zip(inv_z) {
+            *d = depth_mm(*iz);
+        }
+        if !self.config.enabled {
+            let (z, g) = (&self.depth, &[0.0f32; GAUSS_BLOCK]);
+            for (k, o) in out_z16.chunks_mut(2 * GAUSS_BLOCK).enumerate() {
+                let d = &z[k * GAUSS_BLOCK..(k * GAUSS_BLOCK + o.len() / 2)];
+                noisy_block(d, g, 0.0, 0.0, f32::INFINITY, o);
+            }
+            return stats;
+        }
+        let cfg = &self.config;
+        let (zmin, zmax) = (
+            (cfg.min_depth_m * 1000.0) as f32,
+            (cfg.max_depth_m * 1000.0) as f32,
+        );
+        let k_sigma = (cfg.subpixel / (cfg.depth_focal_px * cfg.baseline_mm)) as f32;
+        let p32 = |p: f64| (p.clamp(0.0, 1.0) * 4_294_967_295.0) as u64;
+        let edge_hole = p32(cfg.edge_hole_rate);
+        let flying = p32(cfg.flying_pixel_rate);
+        let spec_hole = p32(cfg.specular_hole_rate);
+        let patch = cfg.outlier_patch_px.max(1) as usize;
+        let event_rate = (cfg.outlier_rate / (patch * patch) as f64).clamp(0.0, 1.0);
+        let (step, band) = (cfg.edge_step_mm as f32, cfg.edge_band_px);
+        self.mark_edges_fast(width, height, step, band);
+        self.fill_gauss_table(n);
+
+        // 1. Gaussian error, range limits.
+        let start = self.rng.next() as usize % (self.gauss.len() / 2);
+        let (mut with_depth, mut valid) = (0u64, 0u64);
+        for (k, o) in out_z16.chunks_mut(2 * GAUSS_BLOCK).enumerate() {
+            let d = &self.depth[k * GAUSS_BLOCK..(k * GAUSS_BLOCK + o.len() / 2)];
+            let g = self.gauss[start + k * GAUSS_BLOCK..][..GAUSS_BLOCK]
+                .try_into()
+                .unwrap_or(&[0.0; GAUSS_BLOCK]);
+            let (seen, ok) = noisy_block(d, g, k_sigma, zmin, zmax, o);
+            with_depth += seen;
+            valid += ok;
+        }
+        stats.valid_in = valid;
+        stats.range_holes = with_depth - valid;
+
+        // 2. Edge and specular pixels.
+        let in_range = |z: f32| z > 0.0 && z >= zmin && z <= zmax;
+        let edge = std::mem::take(&mut self.edge);
+        let rates = [edge_hole, flying, spec_hole];
+        let word = |b: &[u8]| bytemuck::pod_read_unaligned::<u64>(b);
+        for (w, (e8, s8)) in edge.chunks_exact(8).zip(spec.chunks_exact(8)).enumerate() {
+            if word(e8) | word(s8) != 0 {
+                for i in w * 8..w * 8 + 8 {
+                    self.edge_or_specular(
+                        i,
+                        &edge,
+                        spec,
+                        (width, height),
+                        in_range,
+                        rates,
+                        &mut stats,
+                        out_z16,
+                    );
+                }
+            }
+        }
+        for i in n - n % 8..n {
+            self.edge_or_specular(
+                i,
+                &edge,
+                spec,
+                (width, height),
+                in_range,
+                rates,
+                &mut stats,
+                out_z16,
+            );
+        }
+        self.edge = edge;
+
+        // 3. Outlier patches.
+        self.events.clear();
+        let mut i = geometric_skip(&mut self.rng, event_rate);
+        while i < n as u64 {
+            if in_range(self.depth[i as usize]) {
+                let r3 = self.rng.next();
+                let mag = 0.1 + 0.3 * ((r3 >> 40) & 0xFFFF) as f32 / 65535.0;
+                let sign = if (r3 >> 63) != 0 { 1.0 } else { -1.0 };
+                self.events.push((i as usize, 1.0 + sign * mag));
+            }
+            i = i
+                .saturating_add(1)
+                .saturating_add(geometric_skip(&mut self.rng, event_rate));
+        }
+        stats.outlier_pixels = self.apply_outliers(patch, width, height, out_z16);
+        stats
+    }
+
+    /// The reference's decisions at one pixel that is an edge or specular pixel (or neither:
+    /// then nothing), on top of the Gaussian pass's output.
+    #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
+    fn edge_or_specular(
+        &mut self,
+        i: usize,
+        edge: &[u8],
+        spec: &[u8],
+        (width, height): (usize, usize),
+        in_range: impl Fn(f32) -> bool,
+        [edge_hole, flying, spec_hole]: [u64; 3],
+        stats: &mut NoiseStats,
+        out_z16: &mut [u8],
+    ) {
+        let (is_edge, is_spec) = (edge[i] != 0, spec[i] != 0);
+        if !(is_edge || is_spec) || !in_range(self.depth[i]) {
+            return;
+        }
+        let u1 = self.rng.next() & 0xFFFF_FFFF;
+        let mut set = |v: u16| out_z16[2 * i..2 * i + 2].copy_from_slice(&v.to_le_bytes());
+        if is_edge {
+            stats.edge_pixels += 1;
+            if u1 < edge_hole {
+                stats.edge_holes += 1;
+                set(0);
+            } else {
+                let r2 = self.rng.next();
+                if (r2 & 0xFFFF_FFFF) < flying {
+                    stats.flying_pixels += 1;
+                    let u = (r2 >> 40) as f32 / (1u64 << 24) as f32;
+                    let (x, y) = (i % width, i / width);
+                    set(round_to_u16(self.flying_depth(i, x, y, width, height, u)));
+                }
+            }
+        } else {
+            stats.specular_pixels += 1;
+            if u1 < spec_hole {
+                stats.specular_holes += 1;
+                set(0);
+            }
+        }
+    }
+
+    /// Standard normal samples for the Gaussian pass: at least twice the frame, so that a
+    /// frame read from any start below half the table stays inside it (drawn once per size).
+    fn fill_gauss_table(&mut self, n: usize) {
+        let len = (2 * n.div_ceil(GAUSS_BLOCK) * GAUSS_BLOCK).max(1 << NORMAL_BITS);
+        if self.gauss.len() >= len {
+            return;
+        }
+        self.gauss = (0..len)
+            .map(|_| self.normal[(self.rng.next() >> (64 - NORMAL_BITS)) as usize])
+            .collect();
+    }
+
+    /// Outlier patches: every pixel of the patch that has depth takes the wrong match.
+    fn apply_outliers(&self, patch: usize, width: usize, height: usize, out_z16: &mut [u8]) -> u64 {
+        let mut count = 0;
+        for &(i, factor) in &self.events {
+            let (x0, y0) = (i % width, i / width);
+            for y in y0..(y0 + patch).min(height) {
+                for x in x0..(x0 + patch).min(width) {
+                    let j = y * width + x;
+                    if out_z16[2 * j] == 0 && out_z16[2 * j + 1] == 0 {
+                        continue;
+                    }
+                    let v = round_to_u16(self.depth[j] * factor).max(1);
+                    out_z16[2 * j..2 * j + 2].copy_from_slice(&v.to_le_bytes());
+                    count += 1;
+                }
+            }
+        }
+        count
+    }
+
+    /// `mark_edges_reference` in passes the compiler vectorises: a pixel is an edge pixel when
+    /// a step lies between it and a 4-neighbour, then the band grows one pixel per pass.
+    fn mark_edges_fast(&mut self, w: usize, h: usize, step: f32, band: u32) {
+        let n = w * h;
+        self.edge.clear();
+        self.edge.resize(n, 0);
+        if band == 0 || w == 0 || h == 0 {
+            return;
+        }
+        let is_step = |a: f32, b: f32| -> u8 { (((a > 0.0) != (b > 0.0)) | ((a - b).abs() > step)) as u8 };
+        let d = &self.depth;
+        for (dr, er) in d.chunks_exact(w).zip(self.edge.chunks_exact_mut(w)) {
+            if w < 2 {
+                continue;
+            }
+            er[0] = is_step(dr[0], dr[1]);
+            er[w - 1] = is_step(dr[w - 2], dr[w - 1]);
+            let (a, b, c) = (&dr[..w - 2], &dr[1..w - 1], &dr[2..]);
+            for (x, e) in er[1..w - 1].iter_mut().enumerate() {
+                *e = is_step(a[x], b[x]) | is_step(b[x], c[x]);
+            }
+        }
+        for y in 0..h - 1 {
+            let (d0, d1) = (&d[y * w..(y + 1) * w], &d[(y + 1) * w..(y + 2) * w]);
+            let (top, bottom) = self.edge[y * w..(y + 2) * w].split_at_mut(w);
+            for (((a, b), et), eb) in d0.iter().zip(d1).zip(top.iter_mut()).zip(bottom.iter_mut()) {
+                let s = is_step(*a, *b);
+                *et |= s;
+                *eb |= s;
+            }
+        }
+        for _ in 1..band {
+            self.grown.clear();
+            self.grown.extend_from_slice(&self.edge);
+            let prev = &self.grown;
+            for y in 0..h {
+                let row = y * w;
+                let er = &mut self.edge[row..row + w];
+                let pr = &prev[row..row + w];
+                if y > 0 {
+                    for (e, p) in er.iter_mut().zip(&prev[row - w..row]) {
+                        *e |= p;
+                    }
+                }
+                if y + 1 < h {
+                    for (e, p) in er.iter_mut().zip(&prev[row + w..row + 2 * w]) {
+                        *e |= p;
+                    }
+                }
+                for (e, p) in er[1..].iter_mut().zip(pr) {
+                    *e |= p;
+                }
+                for (e, p) in er.iter_mut().zip(&pr[1..]) {
+                    *e |= p;
+                }
+            }
+        }
+    }
+
     /// A depth between the nearest and farthest valid 4-neighbour (a flying pixel).
     fn flying_depth(&self, i: usize, x: usize, y: usize, w: usize, h: usize, u: f32) -> f32 {
         let mut lo = self.depth[i];
@@ -267,7 +605,7 @@ impl DepthNoise {
 
     /// Marks pixels within `band` of a depth step (or of the edge of a surface against
     /// nothing, such as a leaf against the sky).
-    fn mark_edges(&mut self, w: usize, h: usize, step: f32, band: u32) {
+    fn mark_edges_reference(&mut self, w: usize, h: usize, step: f32, band: u32) {
         let n = w * h;
         self.edge.clear();
         self.edge.resize(n, 0);
