@@ -64,6 +64,19 @@ fn frame(cam: &mut SimCamera, world: &World, color: &mut [u8], depth: &mut [u8],
     out.wall.push(wall.elapsed().as_secs_f64() * 1e3);
 }
 
+/// Separate symbols for the two cases, so that callgrind counts them apart.
+#[inline(never)]
+fn still_frame(cam: &mut SimCamera, world: &World, color: &mut [u8], depth: &mut [u8], out: &mut Times) {
+    frame(cam, world, color, depth, out);
+    std::hint::black_box("still");
+}
+
+#[inline(never)]
+fn moving_frame(cam: &mut SimCamera, world: &World, color: &mut [u8], depth: &mut [u8], out: &mut Times) {
+    frame(cam, world, color, depth, out);
+    std::hint::black_box("moving");
+}
+
 fn row(name: &str, reference: &[f64], fast: &[f64]) {
     let (r, f) = (mean(reference), mean(fast));
     println!(
@@ -116,13 +129,19 @@ fn main() {
         }
     }
 
-    // ONLY_FAST=1 skips the reference (for profiling the fast path alone).
-    let skip = std::env::var("ONLY_FAST").is_ok() as usize;
+    // ONLY=reference or ONLY=fast renders one path (to profile or count instructions, e.g.
+    // under `valgrind --tool=callgrind --toggle-collect=render::frame`).
+    let only = std::env::var("ONLY").unwrap_or_default();
+    let (skip, take) = match only.as_str() {
+        "reference" => (0, 1),
+        "fast" => (1, 1),
+        _ => (0, 2),
+    };
     let mut still = [Times::default(), Times::default()];
     for k in 0..frames {
         world.state.time_s = k as f64 / 30.0;
-        for (cam, t) in cams.iter_mut().zip(still.iter_mut()).skip(skip) {
-            frame(cam, &world, &mut color, &mut depth, t);
+        for (cam, t) in cams.iter_mut().zip(still.iter_mut()).skip(skip).take(take) {
+            still_frame(cam, &world, &mut color, &mut depth, t);
         }
     }
     let tris = cams[1].renderer.stats.triangles_drawn;
@@ -134,8 +153,8 @@ fn main() {
         // A slow approach: 1 mm and 0.05 degree per frame.
         let step = Pose::new(math::rot_z((0.05 * k as f64).to_radians()), [0.0, k as f64, 0.0]);
         world.state.base_T_tool = step.compose(&base);
-        for (cam, t) in cams.iter_mut().zip(moving.iter_mut()).skip(skip) {
-            frame(cam, &world, &mut color, &mut depth, t);
+        for (cam, t) in cams.iter_mut().zip(moving.iter_mut()).skip(skip).take(take) {
+            moving_frame(cam, &world, &mut color, &mut depth, t);
         }
     }
     world.state.base_T_tool = base;

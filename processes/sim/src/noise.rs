@@ -346,11 +346,11 @@ impl DepthNoise {
         let n = width * height;
         debug_assert!(inv_z.len() == n && spec.len() == n && out_z16.len() == 2 * n);
         let mut stats = NoiseStats::default();
-        self.depth.resize(n, 0.0);
-        for (d, iz) in self.depth.iter_mut().zip(inv_z) {
-            *d = depth_mm(*iz);
-        }
         if !self.config.enabled {
+            self.depth.resize(n, 0.0);
+            for (d, iz) in self.depth.iter_mut().zip(inv_z) {
+                *d = depth_mm(*iz);
+            }
             let (z, g) = (&self.depth, &[0.0f32; GAUSS_BLOCK]);
             for (k, o) in out_z16.chunks_mut(2 * GAUSS_BLOCK).enumerate() {
                 let d = &z[k * GAUSS_BLOCK..(k * GAUSS_BLOCK + o.len() / 2)];
@@ -363,29 +363,16 @@ impl DepthNoise {
             (cfg.min_depth_m * 1000.0) as f32,
             (cfg.max_depth_m * 1000.0) as f32,
         );
-        let k_sigma = (cfg.subpixel / (cfg.depth_focal_px * cfg.baseline_mm)) as f32;
         let p32 = |p: f64| (p.clamp(0.0, 1.0) * 4_294_967_295.0) as u64;
         let edge_hole = p32(cfg.edge_hole_rate);
         let flying = p32(cfg.flying_pixel_rate);
         let spec_hole = p32(cfg.specular_hole_rate);
         let patch = cfg.outlier_patch_px.max(1) as usize;
         let event_rate = (cfg.outlier_rate / (patch * patch) as f64).clamp(0.0, 1.0);
-        let (step, band) = (cfg.edge_step_mm as f32, cfg.edge_band_px);
-        self.mark_edges_fast(width, height, step, band);
+        // 1. Clean depth, edges, Gaussian error, range limits.
         self.fill_gauss_table(n);
-
-        // 1. Gaussian error, range limits.
         let start = self.rng.next() as usize % (self.gauss.len() / 2);
-        let (mut with_depth, mut valid) = (0u64, 0u64);
-        for (k, o) in out_z16.chunks_mut(2 * GAUSS_BLOCK).enumerate() {
-            let d = &self.depth[k * GAUSS_BLOCK..(k * GAUSS_BLOCK + o.len() / 2)];
-            let g = self.gauss[start + k * GAUSS_BLOCK..][..GAUSS_BLOCK]
-                .try_into()
-                .unwrap_or(&[0.0; GAUSS_BLOCK]);
-            let (seen, ok) = noisy_block(d, g, k_sigma, zmin, zmax, o);
-            with_depth += seen;
-            valid += ok;
-        }
+        let (with_depth, valid) = self.vector_passes(inv_z, width, height, start, out_z16);
         stats.valid_in = valid;
         stats.range_holes = with_depth - valid;
 
@@ -440,6 +427,72 @@ impl DepthNoise {
         }
         stats.outlier_pixels = self.apply_outliers(patch, width, height, out_z16);
         stats
+    }
+
+    /// The passes over every pixel: clean depth, edge marks, Gaussian error and range limits
+    /// (from the Gaussian table at `start`). Returns the counts of pixels with depth and in
+    /// range. Compiled for AVX2 where the CPU has it (no FMA: the same values).
+    fn vector_passes(
+        &mut self,
+        inv_z: &[f32],
+        w: usize,
+        h: usize,
+        start: usize,
+        out: &mut [u8],
+    ) -> (u64, u64) {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU has AVX2 (checked just above).
+            return unsafe { self.vector_passes_avx2(inv_z, w, h, start, out) };
+        }
+        self.vector_passes_any(inv_z, w, h, start, out)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn vector_passes_avx2(
+        &mut self,
+        inv_z: &[f32],
+        w: usize,
+        h: usize,
+        start: usize,
+        out: &mut [u8],
+    ) -> (u64, u64) {
+        self.vector_passes_any(inv_z, w, h, start, out)
+    }
+
+    #[inline(always)]
+    fn vector_passes_any(
+        &mut self,
+        inv_z: &[f32],
+        w: usize,
+        h: usize,
+        start: usize,
+        out: &mut [u8],
+    ) -> (u64, u64) {
+        self.depth.resize(w * h, 0.0);
+        for (d, iz) in self.depth.iter_mut().zip(inv_z) {
+            *d = depth_mm(*iz);
+        }
+        let cfg = &self.config;
+        let (zmin, zmax) = (
+            (cfg.min_depth_m * 1000.0) as f32,
+            (cfg.max_depth_m * 1000.0) as f32,
+        );
+        let k_sigma = (cfg.subpixel / (cfg.depth_focal_px * cfg.baseline_mm)) as f32;
+        let (step, band) = (cfg.edge_step_mm as f32, cfg.edge_band_px);
+        self.mark_edges_fast(w, h, step, band);
+        let (mut with_depth, mut valid) = (0u64, 0u64);
+        for (k, o) in out.chunks_mut(2 * GAUSS_BLOCK).enumerate() {
+            let d = &self.depth[k * GAUSS_BLOCK..(k * GAUSS_BLOCK + o.len() / 2)];
+            let g = self.gauss[start + k * GAUSS_BLOCK..][..GAUSS_BLOCK]
+                .try_into()
+                .unwrap_or(&[0.0; GAUSS_BLOCK]);
+            let (seen, ok) = noisy_block(d, g, k_sigma, zmin, zmax, o);
+            with_depth += seen;
+            valid += ok;
+        }
+        (with_depth, valid)
     }
 
     /// The reference's decisions at one pixel that is an edge or specular pixel (or neither:
@@ -520,6 +573,7 @@ impl DepthNoise {
 
     /// `mark_edges_reference` in passes the compiler vectorises: a pixel is an edge pixel when
     /// a step lies between it and a 4-neighbour, then the band grows one pixel per pass.
+    #[inline(always)]
     fn mark_edges_fast(&mut self, w: usize, h: usize, step: f32, band: u32) {
         let n = w * h;
         self.edge.clear();

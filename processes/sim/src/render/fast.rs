@@ -51,6 +51,41 @@ pub(super) fn background(
     inv_z: &mut [f32],
     scratch: &mut BackgroundScratch,
 ) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has AVX2 (checked just above).
+        unsafe { background_avx2(rays, width, world, base_T_camera, color, inv_z, scratch) };
+        return;
+    }
+    background_any(rays, width, world, base_T_camera, color, inv_z, scratch);
+}
+
+/// `background_any` compiled with 8-wide vectors. Without FMA, so every value stays the same.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn background_avx2(
+    rays: &[[f32; 2]],
+    width: usize,
+    world: &World,
+    base_T_camera: &Pose,
+    color: &mut [u8],
+    inv_z: &mut [f32],
+    scratch: &mut BackgroundScratch,
+) {
+    background_any(rays, width, world, base_T_camera, color, inv_z, scratch);
+}
+
+/// The background pass, portable (the compiler vectorises it with the target's baseline).
+#[inline(always)]
+pub(super) fn background_any(
+    rays: &[[f32; 2]],
+    width: usize,
+    world: &World,
+    base_T_camera: &Pose,
+    color: &mut [u8],
+    inv_z: &mut [f32],
+    scratch: &mut BackgroundScratch,
+) {
     let r = base_T_camera.r;
     let c = base_T_camera.t;
     let r32 = r.map(|row| row.map(|x| x as f32));

@@ -169,3 +169,26 @@ fn fast_depth_noise_keeps_the_reference_statistics_on_a_render() {
     );
     assert!(close(oa, ob, 0.3 * oa), "outliers {oa} vs {ob}");
 }
+
+#[test]
+fn background_is_the_same_with_and_without_avx2() {
+    let world = world(2);
+    let r = Renderer::new(world.spec.camera);
+    let pose = world.state.base_T_camera();
+    let n = r.width() * r.height();
+    let mut out = [
+        (vec![0u8; 3 * n], vec![0.0f32; n]),
+        (vec![0u8; 3 * n], vec![0.0f32; n]),
+    ];
+    let mut scratch = fast::BackgroundScratch::default();
+    let [(ca, za), (cb, zb)] = &mut out;
+    // The dispatcher takes the AVX2 build where the CPU has it; the portable build is the same
+    // arithmetic compiled for the baseline.
+    fast::background(&r.rays, r.width(), &world, &pose, ca, za, &mut scratch);
+    fast::background_any(&r.rays, r.width(), &world, &pose, cb, zb, &mut scratch);
+    assert!(ca == cb && za.iter().zip(zb.iter()).all(|(a, b)| a.to_bits() == b.to_bits()));
+    assert!(
+        za.iter().any(|z| *z > 0.0) && za.iter().any(|z| *z == 0.0),
+        "ground and sky"
+    );
+}
