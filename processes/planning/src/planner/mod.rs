@@ -10,24 +10,25 @@ mod harness;
 mod order;
 mod settings;
 
+use order::Tracks;
 pub use order::{compare_candidates, Candidate, PickOrder};
 pub use settings::{PlannerError, PlannerMemory, PlannerSettings};
 
-use crate::freeze::{FreezeMatch, FreezeReason, FreezeSet, FrozenTarget, RetryLedger};
+use crate::freeze::{FreezeReason, FreezeSet, FrozenTarget, RetryLedger};
 use crate::pose;
 use nalgebra::Isometry3;
 use pepper_shared_types::{
-    ArmState, PickOutcome, PickPhase, PickRequest, PickResult, RejectReason, TrackList, TrackState,
-    ARM_FLAG_CONNECTED, ARM_FLAG_EFFECTOR_OK, ARM_FLAG_FAULTED, ARM_FLAG_MOVING, ARM_FLAG_PICK_IN_PROGRESS,
+    ArmState, PickOutcome, PickPhase, PickRequest, PickResult, RejectReason, TrackList, ARM_FLAG_CONNECTED,
+    ARM_FLAG_EFFECTOR_OK, ARM_FLAG_FAULTED, ARM_FLAG_MOVING, ARM_FLAG_PICK_IN_PROGRESS,
     ARM_FLAG_STREAM_FRESH, FORMAT_VERSION, FRAME_FLAG_ARM_IN_MOTION, FRAME_FLAG_POSE_VALID,
-    PICK_PHASES_TIMED, TRACK_FLAG_HAS_SMOOTHED_POINT,
+    PICK_PHASES_TIMED,
 };
 use std::collections::VecDeque;
 
-/// Arm states older than this (relative to the newest) are dropped from the pose history.
 /// While some track is still being confirmed, the field ends only after this many times
 /// `frames_without_targets_to_finish` frames without a candidate.
 pub const CONFIRMING_BUDGET_FACTOR: u32 = 10;
+/// Arm states older than this (relative to the newest) are dropped from the pose history.
 const ARM_HISTORY_NS: u64 = 2_000_000_000;
 /// Upper bound on the pose history (the FR5 streams at 125 Hz; 2 s is 250 samples).
 const ARM_HISTORY_MAX: usize = 1024;
@@ -347,58 +348,12 @@ impl Planner {
         };
         self.counters.lists_evaluated += 1;
 
-        let mut new_freezes = Vec::new();
-        let mut candidates = Vec::new();
-        let mut unreachable = 0u32;
-        let mut confirming = 0u32;
-        for t in list.as_slice() {
-            if t.flags & TRACK_FLAG_HAS_SMOOTHED_POINT == 0 || t.state != TrackState::Tracked as u32 {
-                continue;
-            }
-            let camera_mm = t.point_smoothed_camera_mm.map(f64::from);
-            let base_mm = pose::transform_point(&base_T_camera, &camera_mm);
-            match self.frozen.lookup(t.track_id, &base_mm) {
-                FreezeMatch::ById => continue,
-                FreezeMatch::ByPosition(_) => {
-                    let f = FrozenTarget {
-                        track_id: t.track_id,
-                        position_base_mm: base_mm,
-                        reason: FreezeReason::Inherited,
-                    };
-                    self.frozen.freeze(f);
-                    self.counters.inherited_freezes += 1;
-                    new_freezes.push(f);
-                    continue;
-                }
-                FreezeMatch::NotFrozen => {}
-            }
-            // Attempts a restart of planning closed as aborted count too, but nobody froze the
-            // target when the budget ran out that way: do it now.
-            if self.retries.interrupted(t.track_id, &base_mm) > self.settings.aborted_retries {
-                let f = FrozenTarget {
-                    track_id: t.track_id,
-                    position_base_mm: base_mm,
-                    reason: FreezeReason::RetriesExhausted,
-                };
-                self.frozen.freeze(f);
-                new_freezes.push(f);
-                continue;
-            }
-            if !t.is_stable() {
-                // A target is being confirmed: the field is not done yet.
-                confirming += 1;
-                continue;
-            }
-            if !self.settings.in_workspace(&base_mm) {
-                unreachable += 1;
-                continue;
-            }
-            candidates.push(Candidate {
-                track_id: t.track_id,
-                camera_mm,
-                base_mm,
-            });
-        }
+        let Tracks {
+            candidates,
+            new_freezes,
+            unreachable,
+            confirming,
+        } = self.sort_tracks(list, &base_T_camera);
 
         let order = self.settings.order;
         let Some(chosen) = candidates

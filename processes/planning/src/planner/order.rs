@@ -1,5 +1,10 @@
 //! The picking order: which candidates there are and which one goes first.
 
+use super::Planner;
+use crate::freeze::{FreezeMatch, FreezeReason, FrozenTarget};
+use crate::pose;
+use nalgebra::Isometry3;
+use pepper_shared_types::{TrackList, TrackState, TRACK_FLAG_HAS_SMOOTHED_POINT};
 use std::cmp::Ordering;
 
 /// In which order candidates are picked.
@@ -54,10 +59,88 @@ pub fn compare_candidates(order: PickOrder, a: &Candidate, b: &Candidate) -> Ord
     }
 }
 
+/// The tracks of one list sorted by the freeze and candidate rules.
+pub(super) struct Tracks {
+    /// Stable, unfrozen, reachable tracks.
+    pub(super) candidates: Vec<Candidate>,
+    /// Freezes this list caused: inherited by position, or retries used up by restarts.
+    pub(super) new_freezes: Vec<FrozenTarget>,
+    /// Stable, unfrozen tracks outside the workspace box.
+    pub(super) unreachable: u32,
+    /// Unfrozen tracks not stable yet.
+    pub(super) confirming: u32,
+}
+
+impl Planner {
+    /// Applies the freeze and candidate rules to a list seen from `base_T_camera`; freezes what
+    /// they freeze.
+    pub(super) fn sort_tracks(&mut self, list: &TrackList, base_T_camera: &Isometry3<f64>) -> Tracks {
+        let mut new_freezes = Vec::new();
+        let mut candidates = Vec::new();
+        let mut unreachable = 0u32;
+        let mut confirming = 0u32;
+        for t in list.as_slice() {
+            if t.flags & TRACK_FLAG_HAS_SMOOTHED_POINT == 0 || t.state != TrackState::Tracked as u32 {
+                continue;
+            }
+            let camera_mm = t.point_smoothed_camera_mm.map(f64::from);
+            let base_mm = pose::transform_point(base_T_camera, &camera_mm);
+            match self.frozen.lookup(t.track_id, &base_mm) {
+                FreezeMatch::ById => continue,
+                FreezeMatch::ByPosition(_) => {
+                    let f = FrozenTarget {
+                        track_id: t.track_id,
+                        position_base_mm: base_mm,
+                        reason: FreezeReason::Inherited,
+                    };
+                    self.frozen.freeze(f);
+                    self.counters.inherited_freezes += 1;
+                    new_freezes.push(f);
+                    continue;
+                }
+                FreezeMatch::NotFrozen => {}
+            }
+            // Attempts a restart of planning closed as aborted count too, but nobody froze the
+            // target when the budget ran out that way: do it now.
+            if self.retries.interrupted(t.track_id, &base_mm) > self.settings.aborted_retries {
+                let f = FrozenTarget {
+                    track_id: t.track_id,
+                    position_base_mm: base_mm,
+                    reason: FreezeReason::RetriesExhausted,
+                };
+                self.frozen.freeze(f);
+                new_freezes.push(f);
+                continue;
+            }
+            if !t.is_stable() {
+                // A target is being confirmed: the field is not done yet.
+                confirming += 1;
+                continue;
+            }
+            if !self.settings.in_workspace(&base_mm) {
+                unreachable += 1;
+                continue;
+            }
+            candidates.push(Candidate {
+                track_id: t.track_id,
+                camera_mm,
+                base_mm,
+            });
+        }
+        Tracks {
+            candidates,
+            new_freezes,
+            unreachable,
+            confirming,
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::super::harness::*;
     use super::super::*;
+    use super::*;
     use crate::testkit::*;
     use pepper_shared_types::Track;
 
