@@ -22,6 +22,32 @@ pub struct Light {
     pub sky_horizon_rgb: [f32; 3],
 }
 
+type Rgb = [f32; 3];
+/// A row of [`PRESETS`].
+type Preset = (Lighting, [f64; 2], Rgb, f32, Rgb, Rgb, Rgb, Rgb);
+
+/// The nominal light of each period. Columns: the period; sun azimuth (from +x towards +y) and
+/// elevation, deg; sun irradiance; exposure; sky light from above and from the horizon; sky
+/// colors at the zenith and the horizon (display values 0-255).
+#[rustfmt::skip]
+const PRESETS: [Preset; 3] = [
+    // Low sun from the left and slightly behind the robot: warm, long side light.
+    (Lighting::Morning,   [200.0, 22.0], [1.05, 0.88, 0.70], 1.0,  [0.30, 0.34, 0.42], [0.16, 0.16, 0.14], [120.0, 160.0, 215.0], [225.0, 210.0, 195.0]),
+    // High, white sun: strong top light, bright highlights on the fruit.
+    (Lighting::Noon,      [250.0, 68.0], [1.15, 1.12, 1.05], 0.92, [0.34, 0.38, 0.45], [0.18, 0.18, 0.16], [95.0, 150.0, 225.0],  [200.0, 220.0, 240.0]),
+    // Sun from the right and beyond the plants: backlit leaves, warmer and dimmer.
+    (Lighting::Afternoon, [35.0, 28.0],  [1.0, 0.82, 0.62],  1.05, [0.28, 0.30, 0.38], [0.15, 0.14, 0.12], [110.0, 145.0, 200.0], [235.0, 205.0, 170.0]),
+];
+
+/// The row of [`PRESETS`] that holds a period (a `match`, so a new period cannot go without one).
+fn preset_row(period: Lighting) -> usize {
+    match period {
+        Lighting::Morning => 0,
+        Lighting::Noon => 1,
+        Lighting::Afternoon => 2,
+    }
+}
+
 fn sun_vector(azimuth_deg: f64, elevation_deg: f64) -> Vec3 {
     // Azimuth measured from +x towards +y.
     let (a, e) = (azimuth_deg.to_radians(), elevation_deg.to_radians());
@@ -31,37 +57,16 @@ fn sun_vector(azimuth_deg: f64, elevation_deg: f64) -> Vec3 {
 impl Light {
     /// The nominal light of a period.
     pub fn nominal(period: Lighting) -> Self {
-        match period {
-            // Low sun from the left and slightly behind the robot: warm, long side light.
-            Lighting::Morning => Self {
-                sun_dir: sun_vector(200.0, 22.0),
-                sun: [1.05, 0.88, 0.70],
-                sky_top: [0.30, 0.34, 0.42],
-                sky_bottom: [0.16, 0.16, 0.14],
-                exposure: 1.0,
-                sky_zenith_rgb: [120.0, 160.0, 215.0],
-                sky_horizon_rgb: [225.0, 210.0, 195.0],
-            },
-            // High, white sun: strong top light, bright highlights on the fruit.
-            Lighting::Noon => Self {
-                sun_dir: sun_vector(250.0, 68.0),
-                sun: [1.15, 1.12, 1.05],
-                sky_top: [0.34, 0.38, 0.45],
-                sky_bottom: [0.18, 0.18, 0.16],
-                exposure: 0.92,
-                sky_zenith_rgb: [95.0, 150.0, 225.0],
-                sky_horizon_rgb: [200.0, 220.0, 240.0],
-            },
-            // Sun from the right and beyond the plants: backlit leaves, warmer and dimmer.
-            Lighting::Afternoon => Self {
-                sun_dir: sun_vector(35.0, 28.0),
-                sun: [1.0, 0.82, 0.62],
-                sky_top: [0.28, 0.30, 0.38],
-                sky_bottom: [0.15, 0.14, 0.12],
-                exposure: 1.05,
-                sky_zenith_rgb: [110.0, 145.0, 200.0],
-                sky_horizon_rgb: [235.0, 205.0, 170.0],
-            },
+        let (_, [azimuth_deg, elevation_deg], sun, exposure, sky_top, sky_bottom, zenith, horizon) =
+            PRESETS[preset_row(period)];
+        Self {
+            sun_dir: sun_vector(azimuth_deg, elevation_deg),
+            sun,
+            sky_top,
+            sky_bottom,
+            exposure,
+            sky_zenith_rgb: zenith,
+            sky_horizon_rgb: horizon,
         }
     }
 
@@ -146,6 +151,13 @@ mod tests {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
         let v = Light::varied(Lighting::Noon, &mut rng);
         assert!((math::norm(v.sun_dir) - 1.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn each_period_reads_its_own_row_of_the_table() {
+        for (row, preset) in PRESETS.iter().enumerate() {
+            assert_eq!(preset_row(preset.0), row, "{:?}", preset.0);
+        }
     }
 
     #[test]
