@@ -169,6 +169,15 @@ fn id_from_sql(v: i64) -> u64 {
     v as u64
 }
 
+/// Wraps SQLite errors with the file they came from. A free function, so that a method holding
+/// `self.conn` mutably (a transaction) can still borrow `self.path` for it.
+fn sql_error(path: &Path) -> impl Fn(rusqlite::Error) -> LogError + Copy + '_ {
+    |source| LogError::Sqlite {
+        path: path.to_path_buf(),
+        source,
+    }
+}
+
 /// The harvest log.
 pub struct HarvestLog {
     conn: Connection,
@@ -182,11 +191,8 @@ impl std::fmt::Debug for HarvestLog {
 }
 
 impl HarvestLog {
-    fn sql(&self) -> impl Fn(rusqlite::Error) -> LogError + '_ {
-        |source| LogError::Sqlite {
-            path: self.path.clone(),
-            source,
-        }
+    fn sql(&self) -> impl Fn(rusqlite::Error) -> LogError + Copy + '_ {
+        sql_error(&self.path)
     }
 
     pub fn path(&self) -> &Path {

@@ -13,11 +13,8 @@ impl HarvestLog {
         config_snapshot: &str,
         order: PickOrder,
     ) -> Result<Session, LogError> {
-        let path = self.path.clone();
-        let e = |source| LogError::Sqlite {
-            path: path.clone(),
-            source,
-        };
+        let path = &self.path;
+        let e = sql_error(path);
         let now = unix_ms();
         let tx = self.conn.transaction().map_err(e)?;
         let latest: Option<(i64, Option<i64>)> = tx
@@ -163,11 +160,8 @@ impl HarvestLog {
     /// Commits a pick's outcome and the freeze it causes, in one transaction. Returns after
     /// the commit is durable; only then may the next pick start.
     pub fn record_outcome(&mut self, run_id: i64, s: &Settlement) -> Result<(), LogError> {
-        let path = self.path.clone();
-        let e = |source| LogError::Sqlite {
-            path: path.clone(),
-            source,
-        };
+        let path = &self.path;
+        let e = sql_error(path);
         let now = unix_ms();
         let ms = s.phase_duration_ns.map(|ns| ns as f64 / 1e6);
         let tx = self.conn.transaction().map_err(e)?;
@@ -218,11 +212,8 @@ impl HarvestLog {
         if freezes.is_empty() {
             return Ok(());
         }
-        let path = self.path.clone();
-        let e = |source| LogError::Sqlite {
-            path: path.clone(),
-            source,
-        };
+        let path = &self.path;
+        let e = sql_error(path);
         let now = unix_ms();
         let tx = self.conn.transaction().map_err(e)?;
         for f in freezes {

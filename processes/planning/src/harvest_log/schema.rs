@@ -73,10 +73,7 @@ impl HarvestLog {
             path,
             OpenFlags::SQLITE_OPEN_READ_WRITE | OpenFlags::SQLITE_OPEN_NO_MUTEX,
         )
-        .map_err(|source| LogError::Sqlite {
-            path: path.to_path_buf(),
-            source,
-        })?;
+        .map_err(sql_error(path))?;
         let mut log = Self {
             conn,
             path: path.to_path_buf(),
@@ -97,10 +94,7 @@ impl HarvestLog {
             path,
             OpenFlags::SQLITE_OPEN_READ_ONLY | OpenFlags::SQLITE_OPEN_NO_MUTEX,
         )
-        .map_err(|source| LogError::Sqlite {
-            path: path.to_path_buf(),
-            source,
-        })?;
+        .map_err(sql_error(path))?;
         let log = Self {
             conn,
             path: path.to_path_buf(),
@@ -160,11 +154,8 @@ impl HarvestLog {
                 found,
             });
         }
-        let path = self.path.clone();
-        let e = |source| LogError::Sqlite {
-            path: path.clone(),
-            source,
-        };
+        let path = &self.path;
+        let e = sql_error(path);
         for v in found..SCHEMA_VERSION {
             let tx = self.conn.transaction().map_err(e)?;
             tx.execute_batch(MIGRATIONS[v as usize]).map_err(e)?;
