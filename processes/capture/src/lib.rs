@@ -14,6 +14,54 @@ pub mod synthetic;
 
 use pepper_config::{CameraBackend, Config};
 use pepper_shared_types::{FrameHeader, Intrinsics, Transform4, FORMAT_VERSION};
+use std::time::{Duration, Instant};
+
+/// The clock of the generated sources (synthetic pattern, simulated world): frames are due on a
+/// fixed grid of `period`, as a camera's own clock delivers them, and a source that falls
+/// behind drops to its own rate instead of bursting to catch up. The stream ends after
+/// `max_frames` (0: never).
+#[derive(Debug, Clone)]
+pub(crate) struct FrameClock {
+    pub(crate) period: Duration,
+    max_frames: u64,
+    next_due: Option<Instant>,
+}
+
+impl FrameClock {
+    pub(crate) fn new(period: Duration, max_frames: u64) -> Self {
+        Self {
+            period,
+            max_frames,
+            next_due: None,
+        }
+    }
+
+    /// Before frame `sequence` is made: refuses it past the end of the stream or into buffers
+    /// that do not fit `profile`, else waits until it is due.
+    pub(crate) fn begin_frame(
+        &mut self,
+        sequence: u64,
+        profile: &StreamProfile,
+        color_rgb8: &[u8],
+        depth_z16: &[u8],
+    ) -> Result<(), CaptureError> {
+        if self.max_frames != 0 && sequence >= self.max_frames {
+            return Err(CaptureError::EndOfStream);
+        }
+        if color_rgb8.len() != profile.color_bytes() || depth_z16.len() != profile.depth_bytes() {
+            return Err(CaptureError::Device(
+                "frame buffer does not match the stream profile".into(),
+            ));
+        }
+        let now = Instant::now();
+        let due = *self.next_due.get_or_insert(now);
+        if due > now {
+            std::thread::sleep(due - now);
+        }
+        self.next_due = Some(due.max(Instant::now() - self.period) + self.period);
+        Ok(())
+    }
+}
 
 /// What a source reports about the frame it just wrote.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -11,7 +11,7 @@
 //! calibrated hand-eye (`planning.tool_T_camera`), never the true one. Ground truth goes to
 //! `sim.ground_truth_path` (JSON lines), never into pipeline messages.
 
-use crate::{CaptureError, FrameMeta, FrameSource, StreamProfile};
+use crate::{CaptureError, FrameClock, FrameMeta, FrameSource, StreamProfile};
 use iceoryx2::prelude::ipc;
 use iceoryx2::prelude::Node;
 use pepper_config::Config;
@@ -25,7 +25,7 @@ use pepper_sim::cli::SimCamera;
 use pepper_sim::math::Pose;
 use pepper_sim::world::{World, WorldSpec};
 use std::io::Write;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 /// What applying one world state did (for logs and tests).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
@@ -91,9 +91,7 @@ pub struct SimSource {
     epoch_ns: u64,
     rejected_states: u64,
     sequence: u64,
-    max_frames: u64,
-    next_due: Option<Instant>,
-    period: Duration,
+    clock: FrameClock,
     truth: Option<std::io::BufWriter<std::fs::File>>,
 }
 
@@ -162,9 +160,10 @@ impl SimSource {
             epoch_ns: monotonic_ns(),
             rejected_states: 0,
             sequence: 0,
-            max_frames: config.camera.max_frames,
-            next_due: None,
-            period: Duration::from_secs_f64(1.0 / f64::from(config.camera.fps.max(1))),
+            clock: FrameClock::new(
+                Duration::from_secs_f64(1.0 / f64::from(config.camera.fps.max(1))),
+                config.camera.max_frames,
+            ),
             truth,
         })
     }
@@ -252,21 +251,9 @@ impl FrameSource for SimSource {
     }
 
     fn next_frame(&mut self, color_rgb8: &mut [u8], depth_z16: &mut [u8]) -> Result<FrameMeta, CaptureError> {
-        if self.max_frames != 0 && self.sequence >= self.max_frames {
-            return Err(CaptureError::EndOfStream);
-        }
-        if color_rgb8.len() != self.profile.color_bytes() || depth_z16.len() != self.profile.depth_bytes() {
-            return Err(CaptureError::Device(
-                "frame buffer does not match the stream profile".into(),
-            ));
-        }
         // A camera delivers on its own clock; a slow render drops to its own rate instead.
-        let now = Instant::now();
-        let due = *self.next_due.get_or_insert(now);
-        if due > now {
-            std::thread::sleep(due - now);
-        }
-        self.next_due = Some(due.max(Instant::now() - self.period) + self.period);
+        self.clock
+            .begin_frame(self.sequence, &self.profile, color_rgb8, depth_z16)?;
         self.poll_state();
         let capture_time_ns = monotonic_ns();
         let device_time_ns = capture_time_ns.saturating_sub(self.epoch_ns);

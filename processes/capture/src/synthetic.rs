@@ -2,11 +2,11 @@
 //! a gradient; depth is a plane at 800 mm with the square at 500 mm. Every pixel is a pure
 //! function of (x, y, sequence), so a consumer can check the frame it received byte for byte.
 
-use crate::{CaptureError, FrameMeta, FrameSource, StreamProfile};
+use crate::{CaptureError, FrameClock, FrameMeta, FrameSource, StreamProfile};
 use pepper_config::CameraConfig;
 use pepper_shared_types::time::monotonic_ns;
 use pepper_shared_types::{DistortionModel, Intrinsics, FRAME_FLAG_DEPTH_ALIGNED, IDENTITY_TRANSFORM};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 /// Depth of the background plane.
 pub const BACKGROUND_DEPTH_MM: u16 = 800;
@@ -18,9 +18,7 @@ pub const SQUARE_SIDE_PX: u32 = 64;
 pub struct SyntheticSource {
     profile: StreamProfile,
     sequence: u64,
-    max_frames: u64,
-    next_due: Option<Instant>,
-    period: Duration,
+    clock: FrameClock,
 }
 
 impl SyntheticSource {
@@ -46,9 +44,10 @@ impl SyntheticSource {
         Self {
             profile,
             sequence: 0,
-            max_frames: camera.max_frames,
-            next_due: None,
-            period: Duration::from_secs_f64(1.0 / camera.fps as f64),
+            clock: FrameClock::new(
+                Duration::from_secs_f64(1.0 / camera.fps as f64),
+                camera.max_frames,
+            ),
         }
     }
 
@@ -114,25 +113,13 @@ impl FrameSource for SyntheticSource {
     }
 
     fn next_frame(&mut self, color_rgb8: &mut [u8], depth_z16: &mut [u8]) -> Result<FrameMeta, CaptureError> {
-        if self.max_frames != 0 && self.sequence >= self.max_frames {
-            return Err(CaptureError::EndOfStream);
-        }
-        if color_rgb8.len() != self.profile.color_bytes() || depth_z16.len() != self.profile.depth_bytes() {
-            return Err(CaptureError::Device(
-                "frame buffer does not match the stream profile".into(),
-            ));
-        }
         // Pace like a camera: frames are due on a fixed grid, not "as fast as possible".
-        let now = Instant::now();
-        let due = *self.next_due.get_or_insert(now);
-        if due > now {
-            std::thread::sleep(due - now);
-        }
-        self.next_due = Some(due.max(now - self.period) + self.period);
+        self.clock
+            .begin_frame(self.sequence, &self.profile, color_rgb8, depth_z16)?;
         let capture_time_ns = monotonic_ns();
         self.render(color_rgb8, depth_z16);
         let meta = FrameMeta {
-            device_time_ns: self.sequence * self.period.as_nanos() as u64,
+            device_time_ns: self.sequence * self.clock.period.as_nanos() as u64,
             capture_time_ns,
             flags: FRAME_FLAG_DEPTH_ALIGNED,
             base_T_camera: IDENTITY_TRANSFORM,
