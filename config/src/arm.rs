@@ -77,6 +77,17 @@ impl Default for ArmConfig {
 }
 
 impl ArmConfig {
+    /// Whether the controller is on this machine (`localhost` or a loopback address): only
+    /// there can it be the emulator, which the simulator's truth comes from.
+    pub fn controller_is_loopback(&self) -> bool {
+        self.controller_host == "localhost"
+            || self
+                .controller_host
+                .parse::<std::net::IpAddr>()
+                .map(|a| a.is_loopback())
+                .unwrap_or(false)
+    }
+
     pub(crate) fn validate(&self, v: &mut Validator) {
         if self.controller_host.trim().is_empty() {
             v.fail("arm.controller_host", "must not be empty");
@@ -127,5 +138,24 @@ impl ArmConfig {
         v.range_f64("arm.state_publish_hz", self.state_publish_hz, 1.0, 500.0);
         v.range_u64("arm.link_loss_ms", self.link_loss_ms, 100, 600_000);
         v.range_u64("arm.connect_timeout_ms", self.connect_timeout_ms, 100, 600_000);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn only_loopback_hosts_count_as_loopback() {
+        let at = |host: &str| ArmConfig {
+            controller_host: host.into(),
+            ..ArmConfig::default()
+        };
+        for host in ["localhost", "127.0.0.1", "127.0.0.2", "::1"] {
+            assert!(at(host).controller_is_loopback(), "{host}");
+        }
+        for host in ["192.168.58.2", "0.0.0.0", "example.org", ""] {
+            assert!(!at(host).controller_is_loopback(), "{host}");
+        }
     }
 }

@@ -167,18 +167,9 @@ pub struct CollectArgs {
     pub camera_noise_deg: f64,
 }
 
-/// Where the board comes from is the simulator's truth: only with an emulated controller.
-fn is_loopback(host: &str) -> bool {
-    host == "localhost"
-        || host
-            .parse::<std::net::IpAddr>()
-            .map(|a| a.is_loopback())
-            .unwrap_or(false)
-}
-
 pub fn run_collect(args: &CollectArgs) -> anyhow::Result<Collection> {
     let cfg = pepper_config::load(&args.config)?;
-    if !is_loopback(&cfg.arm.controller_host) {
+    if !cfg.arm.controller_is_loopback() {
         anyhow::bail!(
             "arm.controller_host = {:?}: collecting needs the board pose, which only the simulator \
              provides so far (no ArUco detector yet); run it against the FR5 emulator on loopback",

@@ -33,14 +33,6 @@ pub struct EmulatorRig {
     link: Option<PathBuf>,
 }
 
-fn is_loopback(host: &str) -> bool {
-    host == "localhost"
-        || host
-            .parse::<std::net::IpAddr>()
-            .map(|a| a.is_loopback())
-            .unwrap_or(false)
-}
-
 /// Points `link` at `target`, replacing an older link atomically; refuses to replace
 /// anything that is not a symlink (a real `/dev/ttyACM0`, a file).
 fn place_link(link: &Path, target: &Path) -> Result<(), RigError> {
@@ -87,7 +79,7 @@ impl EmulatorRig {
         field: Box<dyn FieldModel>,
         physics: HarvestPhysicsConfig,
     ) -> Result<Self, RigError> {
-        if !is_loopback(&cfg.arm.controller_host) {
+        if !cfg.arm.controller_is_loopback() {
             return Err(RigError::NotLoopback(cfg.arm.controller_host.clone()));
         }
         let fr5 = Fr5Emulator::start(Fr5EmulatorConfig {
