@@ -408,20 +408,9 @@ impl Scene {
         let part = &mut self.parts[index];
         part.center = center;
         part.radius = radius;
-        if let Motion::Sway {
-            pivot,
-            lever,
-            channel,
-            gain,
-        } = part.motion
-        {
-            let _ = (lever, channel, gain);
-            part.motion = Motion::Sway {
-                pivot,
-                lever: math::sub(center, pivot),
-                channel,
-                gain,
-            };
+        // A swaying part's lever ends at its new centre.
+        if let Motion::Sway { pivot, lever, .. } = &mut part.motion {
+            *lever = math::sub(center, *pivot);
         }
         true
     }
