@@ -47,6 +47,33 @@ pub(super) fn bad_param(method: &str, what: &str) -> Answer {
     Answer::Fault(pepper_hwio::fr5::FAULT_WRONG_ARITY, format!("{method}: {what}"))
 }
 
+/// A getter's answer: code 14 and zeros while faulted (as the real controller answers), else 0
+/// and the value.
+fn getter_answer(faulted: bool, value: &[f64; 6]) -> Answer {
+    if faulted {
+        with_code(14, &[0.0; 6])
+    } else {
+        with_code(0, value)
+    }
+}
+
+/// Parameter `i` (present: the arity is checked first) as an int; `what` says what it must be.
+fn int_at(method: &str, p: &[Value], i: usize, what: &str) -> Result<i32, Answer> {
+    p[i].as_i32().ok_or_else(|| bad_param(method, what))
+}
+
+/// Parameter `i` as a number.
+fn number_at(method: &str, p: &[Value], i: usize, what: &str) -> Result<f64, Answer> {
+    p[i].as_f64().ok_or_else(|| bad_param(method, what))
+}
+
+/// Parameter `i` as an array of six finite numbers (joints or a pose).
+fn six_at(method: &str, p: &[Value], i: usize, what: &str) -> Result<[f64; 6], Answer> {
+    p[i].as_array()
+        .and_then(numbers::<6>)
+        .ok_or_else(|| bad_param(method, what))
+}
+
 pub(super) fn dispatch(sh: &Shared, method: &str, params: &[Value]) -> Answer {
     match dispatch_inner(sh, method, params) {
         Ok(a) | Err(a) => a,
@@ -84,37 +111,21 @@ pub(super) fn dispatch_inner(sh: &Shared, method: &str, p: &[Value]) -> Result<A
         }
         "GetActualJointPosDegree" => {
             arity(method, p, 1)?;
-            if faulted {
-                with_code(14, &[0.0; 6])
-            } else {
-                with_code(0, &s.joints)
-            }
+            getter_answer(faulted, &s.joints)
         }
         "GetActualTCPPose" => {
             arity(method, p, 1)?;
-            if faulted {
-                with_code(14, &[0.0; 6])
-            } else {
-                with_code(0, &kinematics::forward(&s.joints))
-            }
+            getter_answer(faulted, &kinematics::forward(&s.joints))
         }
         "GetForwardKin" => {
             arity(method, p, 1)?;
-            let j = p[0]
-                .as_array()
-                .and_then(numbers::<6>)
-                .ok_or_else(|| bad_param(method, "expects 6 joint values"))?;
+            let j = six_at(method, p, 0, "expects 6 joint values")?;
             with_code(0, &kinematics::forward(&j))
         }
         "GetInverseKin" => {
             arity(method, p, 3)?;
-            let kind = p[0]
-                .as_i32()
-                .ok_or_else(|| bad_param(method, "type must be an int"))?;
-            let pose = p[1]
-                .as_array()
-                .and_then(numbers::<6>)
-                .ok_or_else(|| bad_param(method, "expects a 6-element pose"))?;
+            let kind = int_at(method, p, 0, "type must be an int")?;
+            let pose = six_at(method, p, 1, "expects a 6-element pose")?;
             let current = kinematics::forward_iso(&s.joints);
             let target = match kind {
                 0 => pose,
@@ -155,13 +166,8 @@ pub(super) fn dispatch_inner(sh: &Shared, method: &str, p: &[Value]) -> Result<A
         }
         "MoveJ" => {
             arity(method, p, 11)?;
-            let j = p[0]
-                .as_array()
-                .and_then(numbers::<6>)
-                .ok_or_else(|| bad_param(method, "joint_pos must be 6 numbers"))?;
-            let vel = p[4]
-                .as_f64()
-                .ok_or_else(|| bad_param(method, "vel must be a number"))?;
+            let j = six_at(method, p, 0, "joint_pos must be 6 numbers")?;
+            let vel = number_at(method, p, 4, "vel must be a number")?;
             if !ready_for_motion(&s) {
                 code(14)
             } else {
@@ -187,9 +193,7 @@ pub(super) fn dispatch_inner(sh: &Shared, method: &str, p: &[Value]) -> Result<A
         }
         "RobotEnable" => {
             arity(method, p, 1)?;
-            let on = p[0]
-                .as_i32()
-                .ok_or_else(|| bad_param(method, "state must be 0 or 1"))?;
+            let on = int_at(method, p, 0, "state must be 0 or 1")?;
             s.enabled = on == 1;
             if !s.enabled {
                 s.motion = None;
@@ -199,17 +203,13 @@ pub(super) fn dispatch_inner(sh: &Shared, method: &str, p: &[Value]) -> Result<A
         }
         "Mode" => {
             arity(method, p, 1)?;
-            let m = p[0]
-                .as_i32()
-                .ok_or_else(|| bad_param(method, "state must be 0 or 1"))?;
+            let m = int_at(method, p, 0, "state must be 0 or 1")?;
             s.automatic = m == 0;
             code(0)
         }
         "SetSpeed" => {
             arity(method, p, 1)?;
-            let v = p[0]
-                .as_f64()
-                .ok_or_else(|| bad_param(method, "vel must be a number"))?;
+            let v = number_at(method, p, 0, "vel must be a number")?;
             if !(0.0..=100.0).contains(&v) {
                 code(4)
             } else {
