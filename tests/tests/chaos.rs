@@ -1,21 +1,22 @@
-//! `pepper chaos` on the process graph that exists in this build (capture, planning, hwio, probe,
-//! and tracking / inference once they are built), with the FR5 and STM32 emulators owned by the
-//! test: every blow is recovered, the arm gets its stop whenever hwio or planning died, a stage
+//! `pepper chaos` on the process graph (capture, tracking, planning, hwio, probe; inference in
+//! the harvest), with the FR5 and STM32 emulators owned by the test: every blow is recovered, the arm gets its stop whenever hwio or planning died, a stage
 //! hung or a pick was under way, and the harvest log keeps every committed record, once.
 
-mod safe_state_support;
-
-use pepper_integration_tests::*;
-use pepper_sim::emulators::{Fr5EmulatorConfig, Stm32Emulator, Stm32EmulatorConfig};
-use safe_state_support::*;
+use pepper_sim::emulators::Stm32EmulatorConfig;
+use pepper_test_fixture::*;
+use std::path::Path;
 use std::time::Duration;
 
-/// Runs `pepper chaos --config CFG ARGS --json`; its exit success and its JSON report.
-fn run_chaos(cfg: &str, args: &[&str], timeout: Duration) -> (bool, serde_json::Value) {
-    let mut all = vec!["chaos", "--config", cfg];
+/// Runs `pepper chaos --config CFG --seed S --kills N --min-gap-ms A --max-gap-ms B ARGS --json`;
+/// its exit success and its JSON report.
+fn run_chaos(cfg: &Path, blows: [&str; 4], args: &[&str], timeout: Duration) -> (bool, serde_json::Value) {
+    let cfg = path_str(cfg);
+    let [seed, kills, min_gap, max_gap] = blows;
+    let mut all = vec!["chaos", "--config", &cfg, "--seed", seed, "--kills", kills];
+    all.extend_from_slice(&["--min-gap-ms", min_gap, "--max-gap-ms", max_gap]);
     all.extend_from_slice(args);
     all.push("--json");
-    let mut chaos = Spawned::new(&bin_dir().join("pepper"), &all, &repo_root());
+    let mut chaos = Spawned::pepper(&all);
     let status = chaos.wait_exit(timeout);
     chaos.drain(Duration::from_secs(5));
     let line = chaos
@@ -48,75 +49,29 @@ fn assert_arm_stopped_when_needed(v: &serde_json::Value, timed: bool) {
 
 #[test]
 fn chaos_kills_and_a_hang_are_recovered_with_the_arm_stopped() {
-    let defaults = pepper_config::Config::default();
-    let ctl = Controller::start_with(Fr5EmulatorConfig {
-        initial_pose: defaults.arm.initial_pose,
-        ..Default::default()
-    });
-    let board = Stm32Emulator::start(Stm32EmulatorConfig::default(), None).expect("STM32 emulator");
-    // Stages whose binaries this build has, in pipeline order (inference needs a model file:
-    // left out here).
-    let stages: Vec<&str> = ["capture", "tracking", "planning", "hwio", "probe"]
-        .into_iter()
-        .filter(|s| has_binary(s))
-        .collect();
+    let ctl = Controller::at_initial_pose(1.0);
+    let board = start_board(Stm32EmulatorConfig::default());
+    // The graph in pipeline order (inference needs a model file: left out here); binary()
+    // panics for a stage this build lacks.
+    let stages = ["capture", "tracking", "planning", "hwio", "probe"];
+    for s in stages {
+        binary(&format!("pepper-{s}"));
+    }
     assert!(stages.contains(&"capture") && stages.contains(&"probe"));
     let ns = unique_namespace("chaos");
-    let dir = write_config("chaos", "").with_file_name("");
+    let dir = fresh_temp_dir("chaos");
     let log_path = dir.join("harvest.sqlite");
-    let _ = std::fs::remove_file(&log_path);
-    let stage_list = stages
-        .iter()
-        .map(|s| format!("\"{s}\""))
-        .collect::<Vec<_>>()
-        .join(", ");
-    let toml = format!(
-        r#"
-[ipc]
-namespace = "{ns}"
-[camera]
-backend = "synthetic"
-width = 160
-height = 120
-fps = 30
-[arm]
-controller_host = "127.0.0.1"
-rpc_port = {rpc}
-state_port = {state}
-[effector]
-device = "{dev}"
-[planning]
-harvest_log_path = "{log}"
-[supervisor]
-stages = [{stage_list}]
-heartbeat_period_ms = 100
-heartbeat_deadline_ms = 800
-restart_backoff_initial_ms = 100
-restart_backoff_max_ms = 800
-max_restarts = 100
-resume_settle_ms = 300
-"#,
-        rpc = ctl.rpc_port(),
-        state = ctl.emu.state_addr().port(),
-        dev = board.device_path().display(),
-        log = log_path.display(),
-    );
-    let cfg = write_config("chaos", &toml);
-    let cfg_s = path_str(&cfg);
-    let (ok, v) = run_chaos(
-        &cfg_s,
-        &[
-            "--seed",
-            "11",
-            "--kills",
-            "8",
-            "--min-gap-ms",
-            "200",
-            "--max-gap-ms",
-            "1500",
-        ],
-        Duration::from_secs(600),
-    );
+    let toml = synthetic_camera_toml(&ns, 160, 120, 30)
+        + &loopback_arm_toml(ctl.rpc_port(), ctl.state_port())
+        + &format!(
+            "[effector]\ndevice = \"{dev}\"\n[planning]\nharvest_log_path = \"{log}\"\n",
+            dev = board.device_path().display(),
+            log = log_path.display(),
+        )
+        + &supervisor_toml(&stages, 800)
+        + "restart_backoff_max_ms = 800\nmax_restarts = 100\nresume_settle_ms = 300\n";
+    let cfg = write_config_in(&dir, &toml);
+    let (ok, v) = run_chaos(&cfg, ["11", "8", "200", "1500"], &[], Duration::from_secs(600));
     assert_eq!(v["not_recovered"], 0, "every stage came back");
     assert_eq!(v["sigstops"], 1, "one hang");
     assert_arm_stopped_when_needed(&v, stages.contains(&"hwio"));
@@ -132,13 +87,13 @@ resume_settle_ms = 300
 /// the hardware disappears and comes back, and every stage recovers.
 #[test]
 fn chaos_with_the_simulated_world_in_the_graph() {
-    if !has_binary("sim") || !has_binary("hwio") || !has_binary("planning") {
-        eprintln!("pepper-sim / pepper-hwio / pepper-planning not built: skipped");
-        return;
+    // These stages must be built: binary() panics otherwise (no silent skip).
+    for stage in ["pepper-sim", "pepper-hwio", "pepper-planning"] {
+        binary(stage);
     }
     let (rpc, state) = (free_port(), free_port());
     let ns = unique_namespace("chaossim");
-    let dir = write_config("chaossim", "").with_file_name("");
+    let dir = fresh_temp_dir("chaossim");
     let toml = format!(
         r#"
 [ipc]
@@ -167,22 +122,8 @@ max_restarts = 100
         dev = dir.join("effector").display(),
         log = dir.join("harvest.sqlite").display(),
     );
-    let cfg = write_config("chaossim", &toml);
-    let cfg_s = path_str(&cfg);
-    let (ok, v) = run_chaos(
-        &cfg_s,
-        &[
-            "--seed",
-            "5",
-            "--kills",
-            "6",
-            "--min-gap-ms",
-            "300",
-            "--max-gap-ms",
-            "1000",
-        ],
-        Duration::from_secs(600),
-    );
+    let cfg = write_config_in(&dir, &toml);
+    let (ok, v) = run_chaos(&cfg, ["5", "6", "300", "1000"], &[], Duration::from_secs(600));
     assert_eq!(v["not_recovered"], 0, "every stage came back");
     let rounds = v["rounds"].as_array().expect("rounds");
     assert!(rounds.iter().any(|r| r["stage"] == "sim"), "the world was killed");
@@ -204,29 +145,17 @@ max_restarts = 100
 fn chaos_during_a_real_harvest_loses_nothing_and_the_field_is_finished() {
     let ns = unique_namespace("chaosharvest");
     let dir = fresh_temp_dir("chaos-harvest");
-    let mut cfg = shipped_sim_config(&ns, &dir);
-    let set = set_config_key;
-    set(&mut cfg, "sim", "plants", 2i64.into());
-    set(&mut cfg, "sim", "plants_per_row", 2i64.into());
-    set(&mut cfg, "sim", "time_scale", 4.0.into());
-    set(&mut cfg, "supervisor", "max_restarts", 100i64.into());
-    set(&mut cfg, "supervisor", "startup_timeout_ms", 60_000i64.into());
-    let cfg_path = write_config("chaosharvest", &toml::to_string(&cfg).expect("toml"));
-    let cfg_s = path_str(&cfg_path);
+    let cfg_path = ShippedConfig::with_namespace(&ns, &dir)
+        .set("sim", "plants", 2i64)
+        .set("sim", "plants_per_row", 2i64)
+        .set("sim", "time_scale", 4.0)
+        .set("supervisor", "max_restarts", 100i64)
+        .set("supervisor", "startup_timeout_ms", 60_000i64)
+        .write_in(&dir);
     let (ok, v) = run_chaos(
-        &cfg_s,
-        &[
-            "--seed",
-            "3",
-            "--kills",
-            "8",
-            "--min-gap-ms",
-            "300",
-            "--max-gap-ms",
-            "2000",
-            "--finish-timeout-s",
-            "300",
-        ],
+        &cfg_path,
+        ["3", "8", "300", "2000"],
+        &["--finish-timeout-s", "300"],
         Duration::from_secs(900),
     );
     assert!(ok, "pepper chaos failed: {v}");

@@ -2,9 +2,9 @@
 //! as processes, the committed detector, and the detections scored frame by frame against the
 //! ground truth capture writes beside the run (never read by the pipeline).
 
-use pepper_integration_tests::*;
 use pepper_shared_types::ipc::{create_named_node, init_logging, MessageSubscriber};
 use pepper_shared_types::DetectionList;
+use pepper_test_fixture::*;
 use std::collections::HashMap;
 use std::time::{Duration, Instant};
 
@@ -24,26 +24,18 @@ fn the_running_graph_detects_the_visible_unoccluded_junctions() {
     init_logging();
     let ns = unique_namespace("detecte2e");
     let dir = fresh_temp_dir("detect-e2e");
-    let mut cfg = shipped_sim_config(&ns, &dir);
     // No planning or hwio: the arm stays at the initial pose and the view stays put.
-    let stages: Vec<toml::Value> = ["sim", "capture", "inference"]
-        .iter()
-        .map(|s| (*s).into())
-        .collect();
-    set_config_key(&mut cfg, "supervisor", "stages", stages.into());
-    set_config_key(&mut cfg, "supervisor", "startup_timeout_ms", 60_000i64.into());
-    let cfg_path = write_config("detecte2e", &toml::to_string(&cfg).expect("toml"));
+    let cfg_path = ShippedConfig::with_namespace(&ns, &dir)
+        .set("supervisor", "stages", vec!["sim", "capture", "inference"])
+        .set("supervisor", "startup_timeout_ms", 60_000i64)
+        .write_in(&dir);
 
     let node = create_named_node("detecte2etest").expect("node");
     let detections =
         MessageSubscriber::<DetectionList>::new(&node, &pepper_shared_types::services::detections(&ns))
             .expect("detections");
-    let mut run = Spawned::new(
-        &bin_dir().join("pepper"),
-        &["run", "--config", &cfg_path.display().to_string()],
-        &repo_root(),
-    );
-    run.wait_for("all stages healthy", GENEROUS, |l| l.contains("stages healthy"));
+    let mut run = Spawned::pepper_run(&cfg_path);
+    run.wait_for_text("all stages healthy", "stages healthy");
     let mut lists: HashMap<u64, Vec<[f64; 4]>> = HashMap::new();
     let deadline = Instant::now() + GENEROUS;
     while lists.len() < LISTS && Instant::now() < deadline {
@@ -57,8 +49,7 @@ fn the_running_graph_detects_the_visible_unoccluded_junctions() {
         }
         while run.try_line().is_some() {}
     }
-    run.signal(nix::sys::signal::Signal::SIGINT);
-    let status = run.wait_exit(GENEROUS);
+    let status = run.stop_with(nix::sys::signal::Signal::SIGINT);
     assert!(
         lists.len() >= LISTS,
         "only {} detection lists arrived",

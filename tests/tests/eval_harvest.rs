@@ -1,14 +1,13 @@
 //! `pepper eval harvest --quick`, as CI runs it: one simulated plant harvested through every
 //! process, scored against the simulator's ground truth, reported as Markdown, JSON and PNG.
 
-use pepper_integration_tests::*;
+use pepper_test_fixture::*;
 use std::process::Command;
 
 #[test]
 fn quick_harvest_evaluation_writes_a_report_that_agrees_with_the_field() {
-    let out = std::env::temp_dir().join(format!("pepper-eval-harvest-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&out);
-    let status = Command::new(bin_dir().join("pepper"))
+    let out = fresh_temp_dir("eval-harvest");
+    let status = Command::new(binary("pepper"))
         .args(["eval", "harvest", "--quick", "--trial-timeout-s", "300", "--out"])
         .arg(&out)
         .current_dir(repo_root())

@@ -7,10 +7,10 @@
 //!
 //! Needs `cargo build --workspace --bins` first (scripts/test.sh does it).
 
-use pepper_integration_tests::*;
 use pepper_planning::harvest_log::{AttemptRecord, HarvestLog};
 use pepper_shared_types::ipc::{create_named_node, init_logging, MessageSubscriber};
 use pepper_shared_types::SimWorldState;
+use pepper_test_fixture::*;
 use std::time::{Duration, Instant};
 
 /// The latest run's attempts in the harvest log, and the world's harvested count.
@@ -31,25 +31,20 @@ fn simulated_harvest_picks_real_fruit_through_every_process() {
     let dir = fresh_temp_dir("harvest");
     let db = dir.join("harvest.sqlite");
     // The shipped sim.toml; a smaller field and a faster arm keep the run short.
-    let mut cfg = shipped_sim_config(&ns, &dir);
-    let set = set_config_key;
-    set(&mut cfg, "sim", "plants", 1i64.into());
-    set(&mut cfg, "sim", "plants_per_row", 1i64.into());
-    set(&mut cfg, "sim", "min_fruit_per_plant", 4i64.into());
-    set(&mut cfg, "sim", "max_fruit_per_plant", 4i64.into());
-    set(&mut cfg, "sim", "time_scale", 8.0.into());
-    set(&mut cfg, "supervisor", "startup_timeout_ms", 60_000i64.into());
-    let cfg_path = write_config("harvest", &toml::to_string(&cfg).expect("toml"));
+    let cfg_path = ShippedConfig::with_namespace(&ns, &dir)
+        .set("sim", "plants", 1i64)
+        .set("sim", "plants_per_row", 1i64)
+        .set("sim", "min_fruit_per_plant", 4i64)
+        .set("sim", "max_fruit_per_plant", 4i64)
+        .set("sim", "time_scale", 8.0)
+        .set("supervisor", "startup_timeout_ms", 60_000i64)
+        .write_in(&dir);
 
     let node = create_named_node("harvesttest").expect("node");
     let world = MessageSubscriber::<SimWorldState>::new(&node, &pepper_shared_types::sim_world(&ns))
         .expect("world state");
-    let mut run = Spawned::new(
-        &bin_dir().join("pepper"),
-        &["run", "--config", &cfg_path.display().to_string()],
-        &repo_root(),
-    );
-    run.wait_for("all stages healthy", GENEROUS, |l| l.contains("stages healthy"));
+    let mut run = Spawned::pepper_run(&cfg_path);
+    run.wait_for_text("all stages healthy", "stages healthy");
 
     // Until the field is done (planning ends the run) or a generous deadline.
     let deadline = Instant::now() + Duration::from_secs(600);
@@ -70,8 +65,7 @@ fn simulated_harvest_picks_real_fruit_through_every_process() {
         .filter(|a| a.outcome.as_deref() == Some("success"))
         .collect();
     let (ok, all) = (wins.len(), attempts.len());
-    run.signal(nix::sys::signal::Signal::SIGINT);
-    let status = run.wait_exit(GENEROUS);
+    let status = run.stop_with(nix::sys::signal::Signal::SIGINT);
 
     assert!(
         complete,

@@ -4,35 +4,29 @@
 //! Needs `cargo build -p pepper-supervisor --bins` first.
 
 use pepper_hwio::effector::protocol::Command as BoardCommand;
-use pepper_integration_tests::*;
-use pepper_sim::emulators::{EmulatorRig, InMemoryField};
+use pepper_test_fixture::*;
 use std::process::Command;
 
 #[test]
 fn bring_up_commands_reach_the_board_and_the_controller() {
-    let dir = std::env::temp_dir().join(format!("pepper-hwio-cli-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).expect("temp dir");
-    let mut c = pepper_config::Config::default();
-    c.arm.controller_host = "127.0.0.1".into();
-    c.arm.rpc_port = 0;
-    c.arm.state_port = 0;
-    c.effector.device = dir.join("tty").to_string_lossy().into();
-    c.sim.time_scale = 10.0;
-    let rig = EmulatorRig::start(&c, Box::new(InMemoryField::default())).expect("emulators");
-    let cfg = write_config(
-        "hwio-cli",
-        &format!(
-            "[arm]\ncontroller_host = \"127.0.0.1\"\nrpc_port = {}\nstate_port = {}\n[effector]\ndevice = \"{}\"\n",
-            rig.fr5.rpc_addr().port(),
-            rig.fr5.state_addr().port(),
-            c.effector.device
-        ),
+    let dir = fresh_temp_dir("hwio-cli");
+    // No fruit: the commands only move the arm and the jaws.
+    let device = dir.join("tty");
+    let rig = start_emulators(&EmulatorSetup {
+        time_scale: 10.0,
+        junctions: Vec::new(),
+        ..EmulatorSetup::at(&device)
+    });
+    let cfg = write_config_in(
+        &dir,
+        &(loopback_arm_toml(rig.fr5.rpc_addr().port(), rig.fr5.state_addr().port())
+            + &format!("[effector]\ndevice = \"{}\"\n", device.display())),
     );
     let pepper = |args: &[&str]| {
         let cfg = cfg.display().to_string();
         let mut all = vec![args[0], "--config", &cfg];
         all.extend_from_slice(&args[1..]);
-        let out = Command::new(bin_dir().join("pepper"))
+        let out = Command::new(binary("pepper"))
             .args(&all)
             .current_dir(repo_root())
             .output()

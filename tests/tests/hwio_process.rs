@@ -6,7 +6,6 @@
 //! Needs `cargo build -p pepper-hwio -p pepper-supervisor --bins` first.
 
 use pepper_hwio::effector::protocol::{BoardState, Command as BoardCommand};
-use pepper_integration_tests::*;
 use pepper_shared_types::ipc::{
     create_named_node, init_logging, MessagePublisher, MessageSubscriber, PendingRequest, RequestClient, Svc,
 };
@@ -15,13 +14,12 @@ use pepper_shared_types::{
     ARM_FLAG_CONNECTED, ARM_FLAG_EFFECTOR_OK, ARM_FLAG_FAULTED, ARM_FLAG_MOVING, ARM_FLAG_STREAM_FRESH,
     FORMAT_VERSION,
 };
-use pepper_sim::emulators::{EmulatorRig, HarvestPhysicsConfig, InMemoryField, Junction};
+use pepper_sim::emulators::EmulatorRig;
+use pepper_test_fixture::*;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 const TIME_SCALE: f64 = 8.0;
-const FRUIT_A: [f64; 3] = [150.0, 600.0, 400.0];
-const FRUIT_B: [f64; 3] = [320.0, 650.0, 300.0];
 
 struct Harness {
     rig: EmulatorRig,
@@ -37,48 +35,10 @@ struct Harness {
     _dir: PathBuf,
 }
 
-fn emulator_config(test: &str) -> (pepper_config::Config, PathBuf) {
-    let dir = std::env::temp_dir().join(format!("pepper-hwio-{}-{test}", std::process::id()));
-    std::fs::create_dir_all(&dir).expect("temp dir");
-    let mut c = pepper_config::Config::default();
-    c.arm.controller_host = "127.0.0.1".into();
-    c.arm.rpc_port = 0; // any free port; the hwio config gets the real ones
-    c.arm.state_port = 0;
-    c.effector.device = dir.join("effector-tty").to_string_lossy().into();
-    c.sim.time_scale = TIME_SCALE;
-    (c, dir)
-}
-
 fn start(test: &str) -> Harness {
     start_with(test, Mode::Direct)
 }
 
-fn make_rig(emu_cfg: &pepper_config::Config) -> EmulatorRig {
-    let field = InMemoryField::new(vec![
-        Junction {
-            fruit_id: 11,
-            position_base_mm: FRUIT_A,
-            occlusion: 0,
-            harvested: false,
-        },
-        Junction {
-            fruit_id: 12,
-            position_base_mm: FRUIT_B,
-            occlusion: 0,
-            harvested: false,
-        },
-    ]);
-    // No pushes or damage: the test asserts the ground truth of a clean pick.
-    let physics = HarvestPhysicsConfig {
-        push_probability: [0.0; 4],
-        damage_probability: [0.0; 4],
-        basket_center_mm: emu_cfg.arm.basket_center_mm,
-        ..Default::default()
-    };
-    EmulatorRig::start_with(emu_cfg, Box::new(field), physics).expect("start the emulators")
-}
-
-/// A free loopback port (released for the emulator to bind a moment later).
 #[derive(Clone, Copy, PartialEq)]
 enum Mode {
     /// pepper-hwio spawned by the test, after the emulators.
@@ -92,27 +52,28 @@ enum Mode {
 
 fn start_with(test: &str, mode: Mode) -> Harness {
     init_logging();
-    let (mut emu_cfg, dir) = emulator_config(test);
+    let dir = fresh_temp_dir(&format!("hwio-{test}"));
+    // Two fruit, no pushes or damage: the test asserts the ground truth of a clean pick.
+    let mut setup = EmulatorSetup {
+        time_scale: TIME_SCALE,
+        ..EmulatorSetup::at(&dir.join("effector-tty"))
+    };
     let early = if mode == Mode::Late {
-        emu_cfg.arm.rpc_port = free_port();
-        emu_cfg.arm.state_port = free_port();
+        // Free ports, released for the emulators to bind a second after hwio started.
+        setup.rpc_port = free_port();
+        setup.state_port = free_port();
         None
     } else {
-        let rig = make_rig(&emu_cfg);
-        emu_cfg.arm.rpc_port = rig.fr5.rpc_addr().port();
-        emu_cfg.arm.state_port = rig.fr5.state_addr().port();
+        let rig = start_emulators(&setup);
+        setup.rpc_port = rig.fr5.rpc_addr().port();
+        setup.state_port = rig.fr5.state_addr().port();
         Some(rig)
     };
     let ns = unique_namespace(&format!("hw{test}"));
-    let toml = format!(
-        r#"
-[ipc]
-namespace = "{ns}"
-[arm]
-controller_host = "127.0.0.1"
-rpc_port = {rpc}
-state_port = {state}
-call_timeout_ms = 5000
+    let toml = format!("[ipc]\nnamespace = \"{ns}\"\n")
+        + &loopback_arm_toml(setup.rpc_port, setup.state_port)
+        + &format!(
+            r#"call_timeout_ms = 5000
 stream_stale_ms = 1500
 motion_timeout_ms = 120000
 link_loss_ms = 2000
@@ -124,44 +85,33 @@ time_scale = {TIME_SCALE}
 [supervisor]
 {stages}
 "#,
-        stages = if mode == Mode::Supervised {
-            // No pepper-sim here: the test process holds the emulators (so robot time is
-            // wall time).
-            "stages = [\"hwio\"]\nresume_settle_ms = 300"
-        } else {
-            "stages = [\"sim\", \"hwio\"]"
-        },
-        rpc = emu_cfg.arm.rpc_port,
-        state = emu_cfg.arm.state_port,
-        device = emu_cfg.effector.device,
-    );
-    let cfg = write_config(&format!("hwio-{test}"), &toml);
+            stages = if mode == Mode::Supervised {
+                // No pepper-sim here: the test process holds the emulators (so robot time is
+                // wall time).
+                "stages = [\"hwio\"]\nresume_settle_ms = 300"
+            } else {
+                "stages = [\"sim\", \"hwio\"]"
+            },
+            device = setup.device.display(),
+        );
+    let cfg = write_config_in(&dir, &toml);
     let node = create_named_node(&format!("hwiotest{test}")).expect("node");
     let client = RequestClient::new(&node, &pepper_shared_types::pick(&ns)).expect("pick client");
     let safety = MessagePublisher::new(&node, &pepper_shared_types::safety(&ns)).expect("safety publisher");
     let arm_state = MessageSubscriber::new(&node, &pepper_shared_types::arm_state(&ns)).expect("arm state");
-    let cfg_s = cfg.display().to_string();
     let mut hwio = if mode == Mode::Supervised {
-        Spawned::new(
-            &bin_dir().join("pepper"),
-            &["run", "--config", &cfg_s],
-            &repo_root(),
-        )
+        Spawned::pepper_run(&cfg)
     } else {
-        Spawned::new(
-            &bin_dir().join("pepper-hwio"),
-            &["--config", &cfg_s],
-            &repo_root(),
-        )
+        Spawned::stage("pepper-hwio", &cfg)
     };
     let rig = match early {
         Some(rig) => rig,
         None => {
             std::thread::sleep(Duration::from_secs(1));
-            make_rig(&emu_cfg)
+            start_emulators(&setup)
         }
     };
-    hwio.wait_for("hwio ready", GENEROUS, |l| l.contains("ready for picks"));
+    hwio.wait_for_text("hwio ready", "ready for picks");
     let mut h = Harness {
         rig,
         hwio,
@@ -211,14 +161,7 @@ impl Harness {
     fn send_pick(&mut self, target: [f64; 3]) -> (u64, PendingRequest<PickRequest, PickResult>) {
         let id = self.next_id;
         self.next_id += 1;
-        let req = PickRequest {
-            format_version: FORMAT_VERSION,
-            _pad: 0,
-            request_id: id,
-            track_id: 100 + id,
-            target_base_mm: target,
-            requested_time_ns: 0,
-        };
+        let req = pick_request(id, 100 + id, target);
         let pending = self.client.send(&req).expect("send the pick request");
         assert_eq!(
             pending.number_of_server_connections(),
@@ -263,20 +206,27 @@ impl Harness {
     }
 
     fn board_actuations(&self) -> Vec<BoardCommand> {
-        self.rig
-            .board
-            .commands()
-            .into_iter()
-            .map(|(_, c)| c)
-            .filter(|c| !matches!(c, BoardCommand::Ping | BoardCommand::Status))
-            .collect()
+        board_actuations(&self.rig.board)
     }
 
     fn home_distance_mm(&self) -> f64 {
         let home = pepper_config::ArmConfig::default().initial_pose;
-        let at = self.rig.fr5.snapshot().tcp_pose;
-        (0..3).map(|i| (at[i] - home[i]).powi(2)).sum::<f64>().sqrt()
+        distance_mm(&self.rig.fr5.snapshot().tcp_pose, &home)
     }
+
+    /// Polls the emulators (every `every`) until `done` holds.
+    fn wait_rig(&self, what: &str, every_ms: u64, done: impl Fn(&EmulatorRig) -> bool) {
+        wait_until(what, every_ms, || done(&self.rig));
+    }
+}
+
+fn assert_outcome(r: &PickResult, want: PickOutcome) {
+    assert_eq!(
+        PickOutcome::from_u32(r.outcome),
+        Some(want),
+        "{}",
+        r.reason_text()
+    );
 }
 
 #[test]
@@ -284,12 +234,7 @@ fn a_pick_request_runs_the_whole_cycle_on_the_wire() {
     let mut h = start("pick");
     h.rig.fr5.clear_record();
     let r = h.pick(FRUIT_A);
-    assert_eq!(
-        PickOutcome::from_u32(r.outcome),
-        Some(PickOutcome::Success),
-        "{}",
-        r.reason_text()
-    );
+    assert_outcome(&r, PickOutcome::Success);
     // Every timed phase of a successful pick took robot time.
     assert!(
         r.phase_duration_ns.iter().all(|d| *d > 0),
@@ -381,8 +326,7 @@ fn a_pick_request_runs_the_whole_cycle_on_the_wire() {
     assert!(!h.rig.fr5.powered_off());
 
     // SIGTERM: a clean exit.
-    h.hwio.signal(nix::sys::signal::Signal::SIGTERM);
-    assert!(h.hwio.wait_exit(GENEROUS).success());
+    assert!(h.hwio.stop_with(nix::sys::signal::Signal::SIGTERM).success());
 }
 
 #[test]
@@ -396,7 +340,7 @@ fn targets_outside_the_workspace_are_refused_with_no_motion() {
         ([f64::NAN, 600.0, 400.0], "invalid request"),
     ] {
         let r = h.pick(target);
-        assert_eq!(PickOutcome::from_u32(r.outcome), Some(PickOutcome::Refused));
+        assert_outcome(&r, PickOutcome::Refused);
         assert!(r.reason_text().contains(why), "{target:?}: {}", r.reason_text());
     }
     assert!(
@@ -412,16 +356,12 @@ fn targets_outside_the_workspace_are_refused_with_no_motion() {
         h.next_id += 1;
         let req = PickRequest {
             format_version: FORMAT_VERSION + 1,
-            _pad: 0,
-            request_id: id,
-            track_id: 100 + id,
-            target_base_mm: FRUIT_A,
-            requested_time_ns: 0,
+            ..pick_request(id, 100 + id, FRUIT_A)
         };
         (id, h.client.send(&req).expect("send"))
     };
     let r = h.wait_result(id, &pending);
-    assert_eq!(PickOutcome::from_u32(r.outcome), Some(PickOutcome::Refused));
+    assert_outcome(&r, PickOutcome::Refused);
     assert!(r.reason_text().contains("invalid request"), "{}", r.reason_text());
     for (version, kind) in [
         (FORMAT_VERSION, 7),
@@ -439,12 +379,7 @@ fn targets_outside_the_workspace_are_refused_with_no_motion() {
     assert!(h.rig.fr5.commands().iter().all(|c| c.method != "StopMotion"));
     // A good target still works afterwards.
     let r = h.pick(FRUIT_B);
-    assert_eq!(
-        PickOutcome::from_u32(r.outcome),
-        Some(PickOutcome::Success),
-        "{}",
-        r.reason_text()
-    );
+    assert_outcome(&r, PickOutcome::Success);
 }
 
 #[test]
@@ -457,19 +392,14 @@ fn a_controller_fault_shows_in_arm_state_and_refuses_picks() {
     assert_eq!(s.phase, PickPhase::Idle as u32);
     h.rig.fr5.clear_record();
     let r = h.pick(FRUIT_A);
-    assert_eq!(PickOutcome::from_u32(r.outcome), Some(PickOutcome::Refused));
+    assert_outcome(&r, PickOutcome::Refused);
     assert!(r.reason_text().contains("main=1 sub=22"), "{}", r.reason_text());
     assert!(h.rig.fr5.motion_commands().is_empty());
     // Cleared at the controller: the flag drops and picks run again.
     h.rig.fr5.inject_fault(0, 0);
     h.wait_state("fault cleared", |s| s.flags & ARM_FLAG_FAULTED == 0);
     let r = h.pick(FRUIT_A);
-    assert_eq!(
-        PickOutcome::from_u32(r.outcome),
-        Some(PickOutcome::Success),
-        "{}",
-        r.reason_text()
-    );
+    assert_outcome(&r, PickOutcome::Success);
 }
 
 fn percentile(sorted: &[f64], q: f64) -> f64 {
@@ -493,37 +423,20 @@ fn a_safety_stop_mid_pick_stops_the_arm_at_once_and_resume_goes_home() {
         let during_close = k == 0;
         if during_close {
             // Watched on the emulator itself: the close lasts only ~0.1 s at this time scale.
-            let t = Instant::now();
-            while h.rig.board.snapshot().state != BoardState::Closing {
-                assert!(t.elapsed() < GENEROUS, "the jaws never closed");
-                std::thread::sleep(Duration::from_millis(1));
-            }
+            h.wait_rig("the jaws to close", 1, |r| {
+                r.board.snapshot().state == BoardState::Closing
+            });
         } else {
             h.wait_state("moving to P", |s| {
                 s.pick_request_id == id && s.phase == PickPhase::MoveToApproach as u32
             });
-            let t = Instant::now();
-            while !h.rig.fr5.snapshot().moving {
-                assert!(t.elapsed() < GENEROUS, "the arm never moved");
-                std::thread::sleep(Duration::from_millis(2));
-            }
+            h.wait_rig("the arm to move", 2, |r| r.fr5.snapshot().moving);
             std::thread::sleep(Duration::from_millis(25 * k as u64));
         }
-        let stops_before = h
-            .rig
-            .fr5
-            .commands()
-            .iter()
-            .filter(|c| c.method == "StopMotion")
-            .count();
+        let stops_before = stop_motions(&h.rig.fr5);
         let issued = h.safety(SafetyCommandKind::SafeStop);
         let r = h.wait_result(id, &pending);
-        assert_eq!(
-            PickOutcome::from_u32(r.outcome),
-            Some(PickOutcome::Aborted),
-            "{}",
-            r.reason_text()
-        );
+        assert_outcome(&r, PickOutcome::Aborted);
         assert!(r.reason_text().contains("safety stop"), "{}", r.reason_text());
         // The controller recorded StopMotion; time it from the command.
         let started = h.rig.fr5.started_at();
@@ -538,11 +451,7 @@ fn a_safety_stop_mid_pick_stops_the_arm_at_once_and_resume_goes_home() {
         let at = started + stop.at;
         latencies_ms.push(at.saturating_duration_since(issued).as_secs_f64() * 1e3);
         // The arm comes to rest within its deceleration and stays there.
-        let t = Instant::now();
-        while h.rig.fr5.snapshot().moving {
-            assert!(t.elapsed() < GENEROUS, "the arm did not stop");
-            std::thread::sleep(Duration::from_millis(5));
-        }
+        h.wait_rig("the arm to stop", 5, |r| !r.fr5.snapshot().moving);
         let motions = h.rig.fr5.motion_commands().len();
         // Behaviour, not speed: after the stop command no further motion went out.
         let late: Vec<_> = h
@@ -574,7 +483,7 @@ fn a_safety_stop_mid_pick_stops_the_arm_at_once_and_resume_goes_home() {
         h.wait_state("safe stop", |s| s.phase == PickPhase::SafeStop as u32);
         // While stopped, picks are refused and nothing moves.
         let r = h.pick(FRUIT_B);
-        assert_eq!(PickOutcome::from_u32(r.outcome), Some(PickOutcome::Refused));
+        assert_outcome(&r, PickOutcome::Refused);
         assert!(r.reason_text().contains("safe stop"), "{}", r.reason_text());
         assert_eq!(h.rig.fr5.motion_commands().len(), motions);
 
@@ -606,12 +515,7 @@ fn a_safety_stop_mid_pick_stops_the_arm_at_once_and_resume_goes_home() {
 fn hwio_started_before_the_emulators_connects_when_they_appear() {
     let mut h = start_with("late", Mode::Late);
     let r = h.pick(FRUIT_B);
-    assert_eq!(
-        PickOutcome::from_u32(r.outcome),
-        Some(PickOutcome::Success),
-        "{}",
-        r.reason_text()
-    );
+    assert_outcome(&r, PickOutcome::Success);
 }
 
 /// The supervisor's safe state with hwio in the graph: a `kill -9` of hwio mid-pick stops the
@@ -630,53 +534,23 @@ fn a_killed_hwio_is_restarted_and_resumes_under_the_supervisor() {
     h.wait_state("moving to P", |s| {
         s.pick_request_id == id && s.phase == PickPhase::MoveToApproach as u32
     });
-    let t = Instant::now();
-    while !h.rig.fr5.snapshot().moving {
-        assert!(t.elapsed() < GENEROUS, "the arm never moved");
-        std::thread::sleep(Duration::from_millis(2));
-    }
-    let stops_before = h
-        .rig
-        .fr5
-        .commands()
-        .iter()
-        .filter(|c| c.method == "StopMotion")
-        .count();
+    h.wait_rig("the arm to move", 2, |r| r.fr5.snapshot().moving);
+    let stops_before = stop_motions(&h.rig.fr5);
     let killed = Instant::now();
-    nix::sys::signal::kill(
-        nix::unistd::Pid::from_raw(hwio_pid),
-        nix::sys::signal::Signal::SIGKILL,
-    )
-    .expect("kill hwio");
+    kill_pid(hwio_pid, nix::sys::signal::Signal::SIGKILL);
     drop(pending);
     // The supervisor stops the arm itself while hwio is down.
-    let t = Instant::now();
-    let stop_at = loop {
-        let stop = h
-            .rig
-            .fr5
-            .commands()
-            .into_iter()
-            .filter(|c| c.method == "StopMotion")
-            .nth(stops_before);
-        if let Some(c) = stop {
-            break h.rig.fr5.started_at() + c.at;
-        }
-        assert!(t.elapsed() < GENEROUS, "no StopMotion after hwio died");
-        std::thread::sleep(Duration::from_millis(5));
-    };
+    let stop_at = wait_for_some("StopMotion after hwio died", 5, || {
+        let fr5 = &h.rig.fr5;
+        let mut stops = fr5.commands().into_iter().filter(|c| c.method == "StopMotion");
+        stops.nth(stops_before).map(|c| fr5.started_at() + c.at)
+    });
     eprintln!(
         "kill -9 of hwio mid-pick -> StopMotion from the supervisor: {:.1} ms",
         stop_at.saturating_duration_since(killed).as_secs_f64() * 1e3
     );
-    let t = Instant::now();
-    while h.rig.fr5.snapshot().moving {
-        assert!(t.elapsed() < GENEROUS, "the arm did not stop");
-        std::thread::sleep(Duration::from_millis(5));
-    }
-    h.hwio.wait_for("hwio restarted", GENEROUS, |l| {
-        l.contains("started hwio (pid") && started_pid(l) != Some(hwio_pid)
-    });
+    h.wait_rig("the arm to stop", 5, |r| !r.fr5.snapshot().moving);
+    h.hwio.wait_restarted("hwio", hwio_pid);
     // The new hwio becomes ready and starts stopped (the supervisor's SafeStop is the safety
     // topic's history), in either order; then the supervisor's Resume (every stage healthy
     // again) brings it home.
@@ -687,35 +561,24 @@ fn a_killed_hwio_is_restarted_and_resumes_under_the_supervisor() {
         "back at the initial pose",
     ] {
         if !h.hwio.seen[since..].iter().any(|l| l.contains(needle)) {
-            h.hwio.wait_for(needle, GENEROUS, |l| l.contains(needle));
+            h.hwio.wait_for_text(needle, needle);
         }
     }
     h.wait_state("idle after the resume", |s| {
         s.phase == PickPhase::Idle as u32 && s.flags & ARM_FLAG_CONNECTED != 0
     });
-    let t = Instant::now();
-    while h.home_distance_mm() > 1.0 {
-        assert!(t.elapsed() < GENEROUS, "not home after the resume");
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    wait_until("home after the resume", 20, || h.home_distance_mm() <= 1.0);
     let r = h.pick(FRUIT_B);
-    assert_eq!(
-        PickOutcome::from_u32(r.outcome),
-        Some(PickOutcome::Success),
-        "{}",
-        r.reason_text()
-    );
-    h.hwio.signal(nix::sys::signal::Signal::SIGTERM);
-    assert!(h.hwio.wait_exit(GENEROUS).success());
+    assert_outcome(&r, PickOutcome::Success);
+    assert!(h.hwio.stop_with(nix::sys::signal::Signal::SIGTERM).success());
 }
 
 #[test]
 fn a_lost_controller_ends_hwio_with_a_clear_error() {
     let mut h = start("lostarm");
     h.rig.fr5.power_off();
-    let status = h.hwio.wait_exit(GENEROUS);
+    let status = h.hwio.wait_end();
     assert!(!status.success(), "{status:?}");
-    h.hwio.drain(Duration::from_secs(5));
     assert!(
         h.hwio.seen.iter().any(|l| l.contains("lost the FR5 controller")),
         "{:?}",
@@ -730,9 +593,8 @@ fn a_silent_board_ends_hwio_with_a_clear_error() {
         silent: true,
         ..Default::default()
     });
-    let status = h.hwio.wait_exit(GENEROUS);
+    let status = h.hwio.wait_end();
     assert!(!status.success(), "{status:?}");
-    h.hwio.drain(Duration::from_secs(5));
     assert!(
         h.hwio
             .seen

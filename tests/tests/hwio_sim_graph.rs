@@ -6,29 +6,23 @@
 //! Needs `cargo build -p pepper-sim -p pepper-hwio -p pepper-supervisor --bins` first.
 
 use pepper_hwio::pick::PickGeometry;
-use pepper_integration_tests::*;
 use pepper_shared_types::ipc::{create_named_node, init_logging, MessageSubscriber, RequestClient};
 use pepper_shared_types::{
     ArmState, PickOutcome, PickPhase, PickRequest, PickResult, SimWorldState, ARM_FLAG_CONNECTED,
-    ARM_FLAG_EFFECTOR_OK, ARM_FLAG_STREAM_FRESH, FORMAT_VERSION,
+    ARM_FLAG_EFFECTOR_OK, ARM_FLAG_STREAM_FRESH,
 };
+use pepper_test_fixture::*;
 use std::time::{Duration, Instant};
 
 #[test]
 fn a_pick_through_pepper_sim_harvests_a_true_fruit() {
     init_logging();
     let ns = unique_namespace("hwiosimgraph");
-    let dir = std::env::temp_dir().join(format!("pepper-hwio-graph-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).expect("temp dir");
-    let toml = format!(
-        r#"
-[ipc]
-namespace = "{ns}"
-[arm]
-controller_host = "127.0.0.1"
-rpc_port = {rpc}
-state_port = {state}
-motion_timeout_ms = 120000
+    let dir = fresh_temp_dir("hwio-graph");
+    let toml = format!("[ipc]\nnamespace = \"{ns}\"\n")
+        + &loopback_arm_toml(free_port(), free_port())
+        + &format!(
+            r#"motion_timeout_ms = 120000
 [effector]
 device = "{device}"
 [sim]
@@ -40,11 +34,9 @@ stages = ["sim", "hwio"]
 heartbeat_deadline_ms = 5000
 startup_timeout_ms = 60000
 "#,
-        rpc = free_port(),
-        state = free_port(),
-        device = dir.join("effector").display(),
-    );
-    let cfg_path = write_config("hwio-sim-graph", &toml);
+            device = dir.join("effector").display(),
+        );
+    let cfg_path = write_config_in(&dir, &toml);
     let cfg = pepper_config::load(&cfg_path).expect("valid config");
     // The world pepper-sim will build from the same seed: pick an unoccluded junction whose
     // pick plan fits the workspace box.
@@ -64,11 +56,7 @@ startup_timeout_ms = 60000
         MessageSubscriber::<ArmState>::new(&node, &pepper_shared_types::arm_state(&ns)).expect("arm state");
     let world_state =
         MessageSubscriber::<SimWorldState>::new(&node, &pepper_shared_types::sim_world(&ns)).expect("world");
-    let mut run = Spawned::new(
-        &bin_dir().join("pepper"),
-        &["run", "--config", &cfg_path.display().to_string()],
-        &repo_root(),
-    );
+    let mut run = Spawned::pepper_run(&cfg_path);
     run.wait_for("hwio ready", GENEROUS, |l| {
         l.contains("[hwio]") && l.contains("ready for picks")
     });
@@ -88,14 +76,7 @@ startup_timeout_ms = 60000
         assert!(Instant::now() < deadline, "hwio never idle and ready");
         let _ = arm_state.wait(Duration::from_millis(20));
     }
-    let req = PickRequest {
-        format_version: FORMAT_VERSION,
-        _pad: 0,
-        request_id: 1,
-        track_id: 1,
-        target_base_mm: target.position_base_mm,
-        requested_time_ns: 0,
-    };
+    let req = pick_request(1, 1, target.position_base_mm);
     let pending = client.send(&req).expect("send");
     assert_eq!(pending.number_of_server_connections(), 1);
     let deadline = Instant::now() + GENEROUS;
@@ -141,7 +122,6 @@ startup_timeout_ms = 60000
         );
         let _ = world_state.wait(Duration::from_millis(20));
     }
-    run.signal(nix::sys::signal::Signal::SIGINT);
-    assert!(run.wait_exit(GENEROUS).success());
+    assert!(run.stop_with(nix::sys::signal::Signal::SIGINT).success());
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -9,12 +9,12 @@
 //! model means running that script again.
 
 use pepper_inference::{open_model, PostprocessParams};
-use pepper_integration_tests::*;
 use pepper_shared_types::ipc::{create_named_node, FramePublisher, MessageSubscriber};
 use pepper_shared_types::{
     DetectionList, DistortionModel, FrameHeader, Intrinsics, PixelBox, FORMAT_VERSION,
     FRAME_FLAG_DEPTH_ALIGNED,
 };
+use pepper_test_fixture::*;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 

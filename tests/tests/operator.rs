@@ -2,7 +2,7 @@
 //! follows the shared-memory frames, and the actions are refused without the token and
 //! accepted with it (the stop published as a safety command).
 
-use pepper_integration_tests::*;
+use pepper_test_fixture::*;
 use std::io::{Read, Write};
 use std::net::TcpStream;
 use std::time::{Duration, Instant};
@@ -10,15 +10,9 @@ use std::time::{Duration, Instant};
 const TOKEN: &str = "op-test-token-0123456789";
 
 fn config(ns: &str) -> String {
-    format!(
-        r#"
-[ipc]
-namespace = "{ns}"
-[camera]
-backend = "synthetic"
-width = 320
-height = 240
-fps = 15
+    synthetic_camera_toml(ns, 320, 240, 15)
+        + &format!(
+            r#"
 [supervisor]
 stages = ["capture", "probe"]
 heartbeat_deadline_ms = 3000
@@ -28,7 +22,21 @@ token = "{TOKEN}"
 image_width_px = 320
 image_max_hz = 10.0
 "#
-    )
+        )
+}
+
+/// `pepper run` of `toml`, with its page's address once every stage is healthy.
+fn start(test: &str, toml: &str) -> (Spawned, String) {
+    let mut run = Spawned::pepper_run(&write_config(test, toml));
+    let line = run.wait_for_text("the page address", "operator page on http://");
+    let addr = line
+        .split("http://")
+        .nth(1)
+        .and_then(|s| s.split('/').next())
+        .expect("address")
+        .to_string();
+    run.wait_for_text("all healthy", "stages healthy");
+    (run, addr)
 }
 
 struct Reply {
@@ -111,24 +119,7 @@ fn image_after(addr: &str, path: &str, after: u64) -> (u64, Vec<u8>) {
 
 #[test]
 fn page_serves_live_images_and_guards_the_actions() {
-    let ns = unique_namespace("operator");
-    let cfg = write_config("operator", &config(&ns));
-    let cfg_s = cfg.display().to_string();
-    let mut run = Spawned::new(
-        &bin_dir().join("pepper"),
-        &["run", "--config", &cfg_s],
-        &repo_root(),
-    );
-    let line = run.wait_for("the page address", GENEROUS, |l| {
-        l.contains("operator page on http://")
-    });
-    let addr = line
-        .split("http://")
-        .nth(1)
-        .and_then(|s| s.split('/').next())
-        .expect("address")
-        .to_string();
-    run.wait_for("all healthy", GENEROUS, |l| l.contains("stages healthy"));
+    let (mut run, addr) = start("operator", &config(&unique_namespace("operator")));
 
     let page = request(&addr, "GET", "/", None);
     assert_eq!(page.status, 200);
@@ -166,28 +157,20 @@ fn page_serves_live_images_and_guards_the_actions() {
     let r = request(&addr, "POST", "/api/action/stop", Some(TOKEN));
     assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
     assert_eq!(r.json()["mode"], "stopped");
-    run.wait_for("the stop published", GENEROUS, |l| {
-        l.contains("operator page: SafeStop")
-    });
-    let deadline = Instant::now() + GENEROUS;
-    loop {
+    run.wait_for_text("the stop published", "operator page: SafeStop");
+    wait_until("the state to show the stop", 200, || {
         let state = request(&addr, "GET", "/api/state", None).json();
         let cmds = state["operator"]["safety_commands"]
             .as_array()
             .cloned()
             .unwrap_or_default();
-        if state["operator"]["mode"] == "stopped" && cmds.iter().any(|c| c["kind"] == "SafeStop") {
-            break;
-        }
-        assert!(Instant::now() < deadline, "state never showed the stop: {state}");
-        std::thread::sleep(Duration::from_millis(200));
-    }
+        state["operator"]["mode"] == "stopped" && cmds.iter().any(|c| c["kind"] == "SafeStop")
+    });
     let r = request(&addr, "POST", "/api/action/start", Some(TOKEN));
     assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
     assert_eq!(r.json()["mode"], "running");
 
-    run.signal(nix::sys::signal::Signal::SIGTERM);
-    let status = run.wait_exit(GENEROUS);
+    let status = run.stop_with(nix::sys::signal::Signal::SIGTERM);
     assert!(status.success(), "pepper run exits 0 on SIGTERM: {status:?}");
     assert!(
         TcpStream::connect(&addr).is_err(),
@@ -222,23 +205,7 @@ fn handoff_latency_with_and_without_a_viewer() {
             "width = 1280\nheight = 720\nfps = 30",
         )
         .replace("image_width_px = 320\nimage_max_hz = 10.0", "");
-    let cfg = write_config("oplat", &toml);
-    let cfg_s = cfg.display().to_string();
-    let mut run = Spawned::new(
-        &bin_dir().join("pepper"),
-        &["run", "--config", &cfg_s],
-        &repo_root(),
-    );
-    let line = run.wait_for("the page address", GENEROUS, |l| {
-        l.contains("operator page on http://")
-    });
-    let addr = line
-        .split("http://")
-        .nth(1)
-        .and_then(|s| s.split('/').next())
-        .expect("address")
-        .to_string();
-    run.wait_for("all healthy", GENEROUS, |l| l.contains("stages healthy"));
+    let (mut run, addr) = start("oplat", &toml);
     let phase = Duration::from_secs(10);
     let (mut off50, mut off99, mut on50, mut on99) = (vec![], vec![], vec![], vec![]);
     let mut images = 0u64;
@@ -300,6 +267,5 @@ fn handoff_latency_with_and_without_a_viewer() {
         on50.len(),
         state["operator"]["encode_ms_last"].as_f64().unwrap_or(f64::NAN)
     );
-    run.signal(nix::sys::signal::Signal::SIGTERM);
-    assert!(run.wait_exit(GENEROUS).success());
+    assert!(run.stop_with(nix::sys::signal::Signal::SIGTERM).success());
 }

@@ -4,7 +4,7 @@
 //! (it is off in this workspace). Needs root to switch user; skipped loudly otherwise.
 
 use nix::sys::signal::Signal;
-use pepper_integration_tests::*;
+use pepper_test_fixture::*;
 use std::os::unix::fs::PermissionsExt;
 use std::os::unix::process::CommandExt;
 use std::process::{Command, Stdio};
@@ -19,9 +19,7 @@ fn second_user_cannot_open_or_publish_on_pipeline_services() {
         return;
     }
     let ns = unique_namespace("perm");
-    let toml = format!(
-        "[ipc]\nnamespace = \"{ns}\"\n[camera]\nbackend = \"synthetic\"\nwidth = 160\nheight = 120\n[supervisor]\nstages = [\"capture\", \"probe\"]\n"
-    );
+    let toml = synthetic_camera_toml(&ns, 160, 120, 30) + "[supervisor]\nstages = [\"capture\", \"probe\"]\n";
     let cfg = write_config("perm", &toml);
     // The config itself must be readable by the intruder so that only the IPC layer stops it.
     for p in [cfg.parent().expect("dir"), cfg.as_path()] {
@@ -29,16 +27,12 @@ fn second_user_cannot_open_or_publish_on_pipeline_services() {
         perm.set_mode(if p.is_dir() { 0o755 } else { 0o644 });
         std::fs::set_permissions(p, perm).expect("chmod");
     }
-    let cfg_s = cfg.display().to_string();
-    let mut run = Spawned::new(
-        &bin_dir().join("pepper"),
-        &["run", "--config", &cfg_s],
-        &repo_root(),
-    );
-    run.wait_for("all healthy", GENEROUS, |l| l.contains("all 2 stages healthy"));
+    let cfg_s = path_str(&cfg);
+    let mut run = Spawned::pepper_run(&cfg);
+    run.wait_until_healthy(2);
 
     for intruder in ["pepper-capture", "pepper-probe"] {
-        let out = Command::new(bin_dir().join(intruder))
+        let out = Command::new(binary(intruder))
             .args(["--config", &cfg_s])
             .current_dir(std::env::temp_dir())
             .uid(NOBODY)
@@ -58,17 +52,10 @@ fn second_user_cannot_open_or_publish_on_pipeline_services() {
         );
     }
     // The real pipeline is unharmed: the probe keeps checking good frames.
-    let before = run
-        .seen
-        .iter()
-        .rev()
-        .find_map(|l| probe_counts(l))
-        .map(|c| c.0)
-        .unwrap_or(0);
+    let before = run.latest_probe_ok();
     run.wait_for("frames still flowing", GENEROUS, |l| {
         l.starts_with("[probe]") && probe_counts(l).is_some_and(|(ok, bad)| bad == 0 && ok > before + 10)
     });
-    run.signal(Signal::SIGTERM);
-    assert!(run.wait_exit(GENEROUS).success());
+    assert!(run.stop_with(Signal::SIGTERM).success());
     run.drain(Duration::from_secs(2));
 }

@@ -4,15 +4,14 @@
 //!
 //! Needs `cargo build -p pepper-supervisor --bins` first.
 
-use pepper_integration_tests::{bin_dir, repo_root, write_config, Spawned, GENEROUS};
 use pepper_planning::harvest_log::{HarvestLog, RunMode};
 use pepper_planning::planner::PickOrder;
-use pepper_sim::emulators::{Fr5Emulator, Fr5EmulatorConfig};
+use pepper_test_fixture::{fresh_temp_dir, loopback_arm_toml, write_config, Controller, Spawned, GENEROUS};
 use std::path::Path;
 
 /// Runs `pepper ARGS`, expects success, returns its output lines.
 fn pepper(args: &[&str]) -> Vec<String> {
-    let mut p = Spawned::new(&bin_dir().join("pepper"), args, &repo_root());
+    let mut p = Spawned::pepper(args);
     p.drain(GENEROUS);
     let status = p.wait_exit(GENEROUS);
     assert!(
@@ -36,25 +35,13 @@ fn error_vs_truth(path: &Path) -> (f64, f64) {
 #[test]
 fn collect_on_the_fr5_emulator_then_calibrate_recovers_the_true_hand_eye() {
     let defaults = pepper_config::Config::default();
-    let emulator = Fr5Emulator::start(Fr5EmulatorConfig {
-        host: "127.0.0.1".into(),
-        rpc_port: 0,
-        state_port: 0,
-        time_scale: 8.0,
-        initial_pose: defaults.arm.initial_pose,
-        ..Default::default()
-    })
-    .expect("FR5 emulator");
+    let emulator = Controller::at_initial_pose(8.0).emu;
     // A camera turned and tilted on the flange, so that no axis is trivially right.
     let truth = pepper_planning::pose::isometry_to_row_major(
         &pepper_planning::pose::fr5_pose_to_isometry(&[32.0, -61.0, 44.0, 5.0, -3.0, 12.0]).expect("pose"),
     );
-    let toml = format!(
-        "[arm]\ncontroller_host = \"127.0.0.1\"\nrpc_port = {}\nstate_port = {}\n\n[sim]\ntool_T_camera_true = {:?}\n",
-        emulator.rpc_addr().port(),
-        emulator.state_addr().port(),
-        truth.to_vec()
-    );
+    let toml = loopback_arm_toml(emulator.rpc_addr().port(), emulator.state_addr().port())
+        + &format!("\n[sim]\ntool_T_camera_true = {:?}\n", truth.to_vec());
     let config = write_config("plancal", &toml);
     let dir = config.parent().expect("dir").to_path_buf();
     let c = config.to_str().expect("utf-8");
@@ -152,8 +139,7 @@ fn collect_on_the_fr5_emulator_then_calibrate_recovers_the_true_hand_eye() {
 
 #[test]
 fn pepper_log_prints_runs_as_csv_and_json() {
-    let dir = std::env::temp_dir().join(format!("pepper-test-{}-planlog", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
+    let dir = fresh_temp_dir("planlog");
     let db = dir.join("harvest.sqlite");
     let mut log = HarvestLog::open(&db).expect("log");
     log.start_session(RunMode::New, "cfg", PickOrder::DepthFirst)
@@ -185,11 +171,7 @@ fn pepper_log_prints_runs_as_csv_and_json() {
 
     // A missing log is a clear error, not a new empty file.
     let missing = dir.join("nope.sqlite");
-    let mut p = Spawned::new(
-        &bin_dir().join("pepper"),
-        &["log", "--db", missing.to_str().expect("utf-8")],
-        &repo_root(),
-    );
+    let mut p = Spawned::pepper(&["log", "--db", missing.to_str().expect("utf-8")]);
     p.drain(GENEROUS);
     assert!(!p.wait_exit(GENEROUS).success());
     assert!(

@@ -6,13 +6,16 @@
 //! Needs `cargo build -p pepper-planning -p pepper-hwio -p pepper-supervisor --bins` first.
 
 use nix::sys::signal::Signal;
-use pepper_integration_tests::{bin_dir, repo_root, unique_namespace, write_config, Spawned, GENEROUS};
 use pepper_planning::harvest_log::HarvestLog;
 use pepper_planning::pose;
 use pepper_shared_types::ipc::{create_named_node, MessagePublisher};
 use pepper_shared_types::time::monotonic_ns;
 use pepper_shared_types::*;
-use pepper_sim::emulators::{EmulatorRig, HarvestPhysics, HarvestPhysicsConfig, InMemoryField, Junction};
+use pepper_sim::emulators::{EmulatorRig, HarvestPhysics, Junction};
+use pepper_test_fixture::{
+    fresh_temp_dir, junction, loopback_arm_toml, start_emulators, unique_namespace, write_config_in,
+    EmulatorSetup, Spawned, GENEROUS,
+};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -22,28 +25,6 @@ fn camera_of(cfg: &pepper_config::Config, base_mm: &[f64; 3]) -> [f64; 3] {
     let home = pose::fr5_pose_to_isometry(&cfg.arm.initial_pose).expect("home");
     let tool_T_camera = pose::isometry_from_row_major(&cfg.planning.tool_T_camera).expect("hand-eye");
     pose::transform_point(&pose::base_T_camera(&home, &tool_T_camera).inverse(), base_mm)
-}
-
-fn track(track_id: u64, camera_mm: [f64; 3]) -> Track {
-    let p = camera_mm.map(|v| v as f32);
-    Track {
-        track_id,
-        bbox: PixelBox {
-            x_min_px: 100.0,
-            y_min_px: 100.0,
-            x_max_px: 140.0,
-            y_max_px: 140.0,
-        },
-        center_filtered_px: [120.0, 120.0],
-        point_raw_camera_mm: p,
-        point_smoothed_camera_mm: p,
-        confidence: 0.9,
-        state: TrackState::Tracked as u32,
-        flags: TRACK_FLAG_STABLE | TRACK_FLAG_HAS_SMOOTHED_POINT | TRACK_FLAG_HAS_RAW_POINT,
-        age_frames: 30,
-        frames_missing: 0,
-        _pad: 0,
-    }
 }
 
 /// The emulators, a config for hwio and planning, and tracking's part (a publisher thread).
@@ -59,59 +40,33 @@ struct Setup {
 impl Setup {
     fn start(test: &str) -> Self {
         let ns = unique_namespace(test);
-        let dir = std::env::temp_dir().join(format!("pepper-test-{}-{test}-run", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(&dir).expect("dir");
+        let dir = fresh_temp_dir(&format!("{test}-run"));
         let db = dir.join("harvest.sqlite");
         let device = dir.join("effector");
         let time_scale = 8.0;
 
         // Three junctions in front of the camera at different depths (camera Z 310, 360, 420 mm).
         let junctions = vec![
-            Junction {
-                fruit_id: 1,
-                position_base_mm: [150.0, 700.0, 420.0],
-                occlusion: 0,
-                harvested: false,
-            },
-            Junction {
-                fruit_id: 2,
-                position_base_mm: [300.0, 650.0, 330.0],
-                occlusion: 0,
-                harvested: false,
-            },
-            Junction {
-                fruit_id: 3,
-                position_base_mm: [220.0, 760.0, 380.0],
-                occlusion: 0,
-                harvested: false,
-            },
+            junction(1, [150.0, 700.0, 420.0]),
+            junction(2, [300.0, 650.0, 330.0]),
+            junction(3, [220.0, 760.0, 380.0]),
         ];
-        let mut rig_cfg = pepper_config::Config::default();
-        rig_cfg.arm.controller_host = "127.0.0.1".into();
-        rig_cfg.arm.rpc_port = 0;
-        rig_cfg.arm.state_port = 0;
-        rig_cfg.sim.time_scale = time_scale;
-        rig_cfg.effector.device = device.to_string_lossy().into_owned();
-        // No pushes or damage: every well-aimed close harvests, so the outcome is deterministic.
-        let physics = HarvestPhysicsConfig {
-            basket_center_mm: rig_cfg.arm.basket_center_mm,
-            push_probability: [0.0; 4],
-            damage_probability: [0.0; 4],
-            ..Default::default()
-        };
-        let rig = EmulatorRig::start_with(&rig_cfg, Box::new(InMemoryField::new(junctions.clone())), physics)
-            .expect("emulators");
-        let toml = format!(
-            "[ipc]\nnamespace = \"{ns}\"\n\n[arm]\ncontroller_host = \"127.0.0.1\"\nrpc_port = {}\nstate_port = {}\n\n\
-             [effector]\ndevice = \"{}\"\n\n[sim]\ntime_scale = {time_scale}\n\n\
-             [planning]\nharvest_log_path = \"{}\"\npick_result_timeout_ms = 600000\n\n[supervisor]\nstages = [\"sim\", \"hwio\", \"planning\"]\n",
-            rig.fr5.rpc_addr().port(),
-            rig.fr5.state_addr().port(),
-            device.display(),
-            db.display()
-        );
-        let config = write_config(test, &toml);
+        // No pushes or damage (the setup's default): every well-aimed close harvests, so the
+        // outcome is deterministic.
+        let rig = start_emulators(&EmulatorSetup {
+            time_scale,
+            junctions: junctions.clone(),
+            ..EmulatorSetup::at(&device)
+        });
+        let toml = format!("[ipc]\nnamespace = \"{ns}\"\n\n")
+            + &loopback_arm_toml(rig.fr5.rpc_addr().port(), rig.fr5.state_addr().port())
+            + &format!(
+                "\n[effector]\ndevice = \"{}\"\n\n[sim]\ntime_scale = {time_scale}\n\n\
+                 [planning]\nharvest_log_path = \"{}\"\npick_result_timeout_ms = 600000\n\n[supervisor]\nstages = [\"sim\", \"hwio\", \"planning\"]\n",
+                device.display(),
+                db.display()
+            );
+        let config = write_config_in(&dir, &toml);
         let cfg = pepper_config::load(&config).expect("valid config");
 
         // Tracking's part: the unharvested junctions as stable tracks, 30 times a second.
@@ -126,13 +81,7 @@ impl Setup {
                 while !stop.load(Ordering::Relaxed) {
                     sequence += 1;
                     let now = monotonic_ns();
-                    let mut list = TrackList {
-                        frame_sequence: sequence,
-                        frame_capture_time_ns: now,
-                        published_time_ns: now,
-                        frame_flags: FRAME_FLAG_DEPTH_ALIGNED,
-                        ..Default::default()
-                    };
+                    let mut list = pepper_test_fixture::empty_track_list(sequence, now, now);
                     let left: Vec<Junction> = {
                         let p: std::sync::MutexGuard<'_, HarvestPhysics> = physics.lock().expect("physics");
                         p.field()
@@ -142,7 +91,7 @@ impl Setup {
                             .collect()
                     };
                     for j in left {
-                        list.push(track(
+                        list.push(pepper_test_fixture::stable_track(
                             (1 << 32) | j.fruit_id,
                             camera_of(&cfg, &j.position_base_mm),
                         ));
@@ -163,12 +112,8 @@ impl Setup {
     }
 
     fn spawn(&self, binary: &str, ready: &str) -> Spawned {
-        let mut p = Spawned::new(
-            &bin_dir().join(binary),
-            &["--config", self.config.to_str().expect("utf-8")],
-            &repo_root(),
-        );
-        p.wait_for(ready, GENEROUS, |l| l.contains(ready));
+        let mut p = Spawned::stage(binary, &self.config);
+        p.wait_for_text(ready, ready);
         p
     }
 
@@ -229,10 +174,8 @@ fn planning_and_hwio_pick_every_fruit_depth_first_on_the_emulators() {
     );
     drop(physics);
 
-    planning.signal(Signal::SIGTERM);
-    assert!(planning.wait_exit(GENEROUS).success());
-    hwio.signal(Signal::SIGTERM);
-    assert!(hwio.wait_exit(GENEROUS).success());
+    assert!(planning.stop_with(Signal::SIGTERM).success());
+    assert!(hwio.stop_with(Signal::SIGTERM).success());
     setup.finish();
 }
 
@@ -263,16 +206,13 @@ fn a_sigkilled_hwio_ends_the_pick_in_flight_as_aborted_without_waiting_for_the_t
         "took {:?}",
         killed.elapsed()
     );
-    planning.wait_for("the missing server", GENEROUS, |l| {
-        l.contains("no hwio pick server")
-    });
+    planning.wait_for_text("the missing server", "no hwio pick server");
     let log = HarvestLog::open_read_only(&setup.db).expect("log");
     let attempts = log
         .attempts(log.latest_run().expect("run").run_id)
         .expect("attempts");
     assert_eq!(attempts.len(), 1);
     assert_eq!(attempts[0].outcome.as_deref(), Some("aborted"));
-    planning.signal(Signal::SIGTERM);
-    assert!(planning.wait_exit(GENEROUS).success());
+    assert!(planning.stop_with(Signal::SIGTERM).success());
     setup.finish();
 }

@@ -4,19 +4,22 @@
 //! Needs `cargo build -p pepper-planning -p pepper-supervisor --bins` first.
 
 use nix::sys::signal::Signal;
-use pepper_integration_tests::{bin_dir, unique_namespace, write_config, Spawned, GENEROUS};
 use pepper_planning::harvest_log::{HarvestLog, INTERRUPTED_BY_RESTART};
 use pepper_planning::pose;
 use pepper_shared_types::ipc::{create_named_node, MessagePublisher, RequestServer};
 use pepper_shared_types::time::monotonic_ns;
 use pepper_shared_types::*;
+use pepper_test_fixture::{
+    empty_track_list, fresh_temp_dir, stable_track, unique_namespace, write_config_in, Spawned, GENEROUS,
+    READY_ARM_FLAGS,
+};
 use std::os::unix::fs::PermissionsExt;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-const READY: u32 = ARM_FLAG_CONNECTED | ARM_FLAG_STREAM_FRESH | ARM_FLAG_EFFECTOR_OK;
+const READY: u32 = READY_ARM_FLAGS;
 
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum Fate {
@@ -46,16 +49,33 @@ struct World {
     send_garbage: bool,
 }
 
+fn fruit(name: char, camera_mm: [f64; 3], fate: Fate) -> Fruit {
+    Fruit {
+        name,
+        camera_mm,
+        fate,
+    }
+}
+
+/// Every fruit on the plant, tracking in epoch 1.
+fn world_of(fruits: &[Fruit]) -> Arc<Mutex<World>> {
+    Arc::new(Mutex::new(World {
+        on_plant: fruits.iter().enumerate().map(|(i, f)| (i, f.camera_mm)).collect(),
+        epoch: 1,
+        ..Default::default()
+    }))
+}
+
 fn config(test: &str, ns: &str) -> (PathBuf, PathBuf) {
-    let dir = std::env::temp_dir().join(format!("pepper-test-{}-{test}-db", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
+    // The log's directory does not exist yet: planning creates it (owner-only).
+    let dir = fresh_temp_dir(test).join("db");
     let db = dir.join("harvest.sqlite");
     let toml = format!(
         "[ipc]\nnamespace = \"{ns}\"\n\n[planning]\nharvest_log_path = \"{}\"\naborted_retries = 0\n\
          pick_server_retry_ms = 100\nframes_without_targets_to_finish = 20\n",
         db.display()
     );
-    (write_config(test, &toml), db)
+    (write_config_in(dir.parent().expect("the test's dir"), &toml), db)
 }
 
 fn home() -> [f64; 6] {
@@ -82,55 +102,17 @@ fn arm_state(in_motion: bool) -> ArmState {
         (READY, PickPhase::Idle)
     };
     let t = pose::fr5_pose_to_isometry(&p).unwrap();
-    ArmState {
-        format_version: FORMAT_VERSION,
-        flags,
-        time_ns: monotonic_ns(),
-        base_T_tool: pose::isometry_to_row_major(&t),
-        tcp_pose: p,
-        joints_deg: [0.0; 6],
-        pick_request_id: 0,
-        phase: phase as u32,
-        error_main: 0,
-        error_sub: 0,
-        _pad: 0,
-    }
+    pepper_test_fixture::arm_state(monotonic_ns(), pose::isometry_to_row_major(&t), p, flags, phase)
 }
 
 fn track_list(world: &World, sequence: u64) -> TrackList {
-    let mut l = TrackList {
-        frame_sequence: sequence,
-        frame_capture_time_ns: monotonic_ns(),
-        published_time_ns: monotonic_ns(),
-        // No pose in the frame: planning must place it with the arm state x tool_T_camera.
-        frame_flags: FRAME_FLAG_DEPTH_ALIGNED
-            | if world.in_motion {
-                FRAME_FLAG_ARM_IN_MOTION
-            } else {
-                0
-            },
-        ..Default::default()
-    };
+    // No pose in the frame: planning must place it with the arm state x tool_T_camera.
+    let mut l = empty_track_list(sequence, monotonic_ns(), monotonic_ns());
+    if world.in_motion {
+        l.frame_flags |= FRAME_FLAG_ARM_IN_MOTION;
+    }
     for (i, p) in &world.on_plant {
-        let pf = p.map(|v| v as f32);
-        l.push(Track {
-            track_id: (world.epoch << 32) | (*i as u64 + 1),
-            bbox: PixelBox {
-                x_min_px: 100.0,
-                y_min_px: 100.0,
-                x_max_px: 140.0,
-                y_max_px: 140.0,
-            },
-            center_filtered_px: [120.0, 120.0],
-            point_raw_camera_mm: pf,
-            point_smoothed_camera_mm: pf,
-            confidence: 0.9,
-            state: TrackState::Tracked as u32,
-            flags: TRACK_FLAG_STABLE | TRACK_FLAG_HAS_SMOOTHED_POINT | TRACK_FLAG_HAS_RAW_POINT,
-            age_frames: 30,
-            frames_missing: 0,
-            _pad: 0,
-        });
+        l.push(stable_track((world.epoch << 32) | (*i as u64 + 1), *p));
     }
     l
 }
@@ -177,12 +159,8 @@ fn arm_state_service(ns: &str) -> String {
 
 /// Starts planning; returns it with its harvest-log line (new or resumed run).
 fn spawn_planning(config: &Path) -> (Spawned, String) {
-    let mut p = Spawned::new(
-        &bin_dir().join("pepper-planning"),
-        &["--config", config.to_str().expect("utf-8 path")],
-        &pepper_integration_tests::repo_root(),
-    );
-    let line = p.wait_for("the harvest log opened", GENEROUS, |l| l.contains("harvest log"));
+    let mut p = Spawned::stage("pepper-planning", config);
+    let line = p.wait_for_text("the harvest log opened", "harvest log");
     (p, line)
 }
 
@@ -232,37 +210,13 @@ fn picks_depth_first_one_at_a_time_and_survives_sigkill() {
     let ns = unique_namespace("planproc");
     let (config, db) = config("planproc", &ns);
     let fruits = [
-        Fruit {
-            name: 'A',
-            camera_mm: [30.0, -20.0, 480.0],
-            fate: Fate::Success,
-        },
-        Fruit {
-            name: 'B',
-            camera_mm: [-40.0, 10.0, 400.0],
-            fate: Fate::Failed,
-        },
-        Fruit {
-            name: 'C',
-            camera_mm: [0.0, 0.0, 520.0],
-            fate: Fate::Success,
-        },
-        Fruit {
-            name: 'D',
-            camera_mm: [60.0, 30.0, 350.0],
-            fate: Fate::Success,
-        },
-        Fruit {
-            name: 'E',
-            camera_mm: [-70.0, -30.0, 440.0],
-            fate: Fate::KillPlanning,
-        },
+        fruit('A', [30.0, -20.0, 480.0], Fate::Success),
+        fruit('B', [-40.0, 10.0, 400.0], Fate::Failed),
+        fruit('C', [0.0, 0.0, 520.0], Fate::Success),
+        fruit('D', [60.0, 30.0, 350.0], Fate::Success),
+        fruit('E', [-70.0, -30.0, 440.0], Fate::KillPlanning),
     ];
-    let world = Arc::new(Mutex::new(World {
-        on_plant: fruits.iter().enumerate().map(|(i, f)| (i, f.camera_mm)).collect(),
-        epoch: 1,
-        ..Default::default()
-    }));
+    let world = world_of(&fruits);
     ipc::init_logging();
     let node = create_named_node("planningtesthwio").expect("node");
     let server = RequestServer::<PickRequest, PickResult>::new(&node, &pick(&ns)).expect("server");
@@ -363,9 +317,7 @@ fn picks_depth_first_one_at_a_time_and_survives_sigkill() {
         }
     }
     assert!(completed, "the run did not complete; requested {requested:?}");
-    planning.wait_for("the completion line", GENEROUS, |l| {
-        l.contains("harvest task complete")
-    });
+    planning.wait_for_text("the completion line", "harvest task complete");
 
     // Depth first (D 350, B 400, E 440, A 480, C 520 mm), each fruit once: B failed and E was
     // in flight at the SIGKILL; neither is tried again, under new track ids too.
@@ -402,8 +354,7 @@ fn picks_depth_first_one_at_a_time_and_survives_sigkill() {
     let read = HarvestLog::open_read_only(&db).expect("log");
     assert_eq!(read.integrity_check().expect("check"), "ok");
 
-    planning.signal(Signal::SIGTERM);
-    assert!(planning.wait_exit(GENEROUS).success(), "exit 0 on SIGTERM");
+    assert!(planning.stop_with(Signal::SIGTERM).success(), "exit 0 on SIGTERM");
     stop.store(true, Ordering::Relaxed);
     publisher.join().expect("publisher");
 }
@@ -413,28 +364,14 @@ fn a_missing_or_lost_hwio_server_holds_picking_and_aborts_the_lost_pick() {
     let ns = unique_namespace("planlost");
     let (config, db) = config("planlost", &ns);
     let fruits = [
-        Fruit {
-            name: 'A',
-            camera_mm: [0.0, 0.0, 420.0],
-            fate: Fate::Success,
-        },
-        Fruit {
-            name: 'B',
-            camera_mm: [50.0, 0.0, 470.0],
-            fate: Fate::Success,
-        },
+        fruit('A', [0.0, 0.0, 420.0], Fate::Success),
+        fruit('B', [50.0, 0.0, 470.0], Fate::Success),
     ];
-    let world = Arc::new(Mutex::new(World {
-        on_plant: fruits.iter().enumerate().map(|(i, f)| (i, f.camera_mm)).collect(),
-        epoch: 1,
-        ..Default::default()
-    }));
+    let world = world_of(&fruits);
     let stop = Arc::new(AtomicBool::new(false));
     let publisher = spawn_publisher(ns.clone(), world.clone(), stop.clone());
     let (mut planning, _) = spawn_planning(&config);
-    planning.wait_for("the missing server line", GENEROUS, |l| {
-        l.contains("no hwio pick server")
-    });
+    planning.wait_for_text("the missing server line", "no hwio pick server");
 
     ipc::init_logging();
     let node = create_named_node("planningtesthwio2").expect("node");
@@ -456,12 +393,8 @@ fn a_missing_or_lost_hwio_server_holds_picking_and_aborts_the_lost_pick() {
     // The server goes away mid-pick without answering.
     drop(first);
     drop(server);
-    planning.wait_for("the lost pick", GENEROUS, |l| {
-        l.contains("aborted (hwio pick server went away")
-    });
-    planning.wait_for("the missing server line", GENEROUS, |l| {
-        l.contains("no hwio pick server")
-    });
+    planning.wait_for_text("the lost pick", "aborted (hwio pick server went away");
+    planning.wait_for_text("the missing server line", "no hwio pick server");
     // It comes back: the next fruit, never the lost one again (no retries configured).
     let server = RequestServer::<PickRequest, PickResult>::new(&node, &pick(&ns)).expect("server");
     let second = receive(&server);
@@ -479,8 +412,7 @@ fn a_missing_or_lost_hwio_server_holds_picking_and_aborts_the_lost_pick() {
     assert_eq!(log[0].1.as_deref(), Some("aborted"));
     assert_eq!(log[1].1.as_deref(), Some("success"));
 
-    planning.signal(Signal::SIGTERM);
-    assert!(planning.wait_exit(GENEROUS).success());
+    assert!(planning.stop_with(Signal::SIGTERM).success());
     stop.store(true, Ordering::Relaxed);
     publisher.join().expect("publisher");
 }

@@ -5,9 +5,9 @@
 //! capture binary built with `pepper-capture/realsense`): scripts/test.sh does both.
 #![cfg(feature = "realsense")]
 
-use pepper_integration_tests::{bin_dir, repo_root, unique_namespace, write_config, Spawned, GENEROUS};
 use pepper_shared_types::ipc::{create_named_node, FrameSubscriber};
 use pepper_shared_types::{DistortionModel, FrameView, FRAME_FLAG_DEPTH_ALIGNED};
+use pepper_test_fixture::{bin_dir, repo_root, unique_namespace, write_config, Spawned, GENEROUS};
 use std::time::{Duration, Instant};
 
 const FIXTURE: &str = "tests/fixtures/sim-d435i.bag";

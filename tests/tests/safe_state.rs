@@ -8,10 +8,10 @@
 
 mod safe_state_support;
 
-use nix::sys::signal::{kill, Signal};
-use nix::unistd::Pid;
-use pepper_integration_tests::*;
+use nix::sys::signal::Signal;
+use pepper_test_fixture::*;
 use safe_state_support::*;
+use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 fn config(ns: &str, rpc_port: u16) -> String {
@@ -25,25 +25,25 @@ rpc_port = {rpc_port}
 call_timeout_ms = 2000
 [effector]
 device = "/nonexistent/pepper-test-effector"
-[supervisor]
-stages = ["hwio", "planning", "probe"]
-heartbeat_period_ms = 100
-heartbeat_deadline_ms = 600
-restart_backoff_initial_ms = 100
-restart_backoff_max_ms = 400
-max_restarts = 100
-resume_settle_ms = 300
 "#
-    )
+    ) + &supervisor_toml(&["hwio", "planning", "probe"], 600)
+        + "restart_backoff_max_ms = 400\nmax_restarts = 100\nresume_settle_ms = 300\n"
 }
 
-fn latest_pid(run: &Spawned, stage: &str) -> i32 {
-    run.seen
-        .iter()
-        .rev()
-        .find(|l| l.contains(&format!("started {stage} (pid")))
-        .and_then(|l| started_pid(l))
-        .expect("stage pid")
+/// The same graph on both emulators: the board at `device`, the state stream at `state_port`,
+/// `arm` in place of the call timeout, and a harvest log at `log`.
+fn hardware_config(ns: &str, ports: (u16, u16), device: &Path, arm: &str, log: &Path) -> String {
+    let (rpc_port, state_port) = ports;
+    config(ns, rpc_port)
+        .replace(
+            "[effector]\ndevice = \"/nonexistent/pepper-test-effector\"",
+            &format!("[effector]\ndevice = \"{}\"", device.display()),
+        )
+        .replace(
+            "call_timeout_ms = 2000",
+            &format!("{arm}\nstate_port = {state_port}"),
+        )
+        + &format!("[planning]\nharvest_log_path = \"{}\"\n", log.display())
 }
 
 /// The controller's receipt of the first StopMotion after `since`; on timeout, shows the
@@ -58,6 +58,19 @@ fn wait_stop(ctl: &Controller, run: &mut Spawned, since: Instant, what: &str) ->
     }
 }
 
+/// SIGKILLs the latest `stage` and returns how long until the controller received StopMotion.
+fn kill_until_stop(ctl: &Controller, run: &mut Spawned, stage: &str, what: &str) -> Duration {
+    signal_until_stop(ctl, run, stage, Signal::SIGKILL, what)
+}
+
+/// Sends `sig` to the latest `stage`; the time until the controller received StopMotion.
+fn signal_until_stop(ctl: &Controller, run: &mut Spawned, stage: &str, sig: Signal, what: &str) -> Duration {
+    let pid = run.latest_pid(stage);
+    let sent = Instant::now();
+    kill_pid(pid, sig);
+    wait_stop(ctl, run, sent, what).duration_since(sent)
+}
+
 /// Kills per kind (PEPPER_SAFE_STATE_ROUNDS; more for a measurement run, 5 in CI).
 fn rounds() -> usize {
     std::env::var("PEPPER_SAFE_STATE_ROUNDS")
@@ -66,17 +79,28 @@ fn rounds() -> usize {
         .unwrap_or(5)
 }
 
-/// Like `wait_for`, but also accepts a line already read.
-fn seen_or_wait(run: &mut Spawned, what: &str, needle: &str) {
-    if !run.seen.iter().any(|l| l.contains(needle)) {
-        run.wait_for(what, GENEROUS, |l| l.contains(needle));
-    }
+/// Both emulators at the configured initial pose, for the real hwio and planning (which must be
+/// built: `binary` panics otherwise, no skip).
+fn real_hardware() -> (Controller, pepper_sim::emulators::Stm32Emulator) {
+    binary("pepper-hwio");
+    binary("pepper-planning");
+    let ctl = Controller::at_initial_pose(1.0);
+    (ctl, start_board(Default::default()))
 }
 
 fn wait_resumed(run: &mut Spawned) {
-    run.wait_for("resume", GENEROUS, |l| {
-        l.contains("every stage healthy again: Resume")
-    });
+    run.wait_for_text("resume", "every stage healthy again: Resume");
+}
+
+/// `pepper run` of `cfg` with hwio and planning the fake stage.
+fn run_with_fakes(test: &str, cfg: &Path, env: &[(&str, &str)]) -> (Spawned, PathBuf) {
+    let bins = bin_dir_with_fakes(test, &["hwio", "planning"]);
+    let bins_s = path_str(&bins);
+    let mut env = env.to_vec();
+    env.push(("PEPPER_BIN_DIR", &bins_s));
+    let mut run = Spawned::pepper_run_with_env(cfg, &env);
+    run.wait_until_healthy(3);
+    (run, bins)
 }
 
 #[test]
@@ -86,53 +110,47 @@ fn stage_deaths_and_hangs_stop_the_arm_at_the_controller_then_resume() {
     let cfg = write_config("safestate", &config(&ns, ctl.rpc_port()));
     let pick_file = cfg.with_file_name("picking");
     let _ = std::fs::remove_file(&pick_file);
-    let bins = bin_dir_with_fakes("safestate", &["hwio", "planning"]);
-    let cfg_s = path_str(&cfg);
-    let mut run = Spawned::with_env(
-        &bin_dir().join("pepper"),
-        &["run", "--config", &cfg_s],
-        &repo_root(),
-        &[
-            ("PEPPER_BIN_DIR", &path_str(&bins)),
-            ("PEPPER_FAKE_PICK_FILE", &path_str(&pick_file)),
-        ],
+    let (mut run, bins) = run_with_fakes(
+        "safestate",
+        &cfg,
+        &[("PEPPER_FAKE_PICK_FILE", &path_str(&pick_file))],
     );
-    run.wait_for("all healthy", GENEROUS, |l| l.contains("all 3 stages healthy"));
     let mut via_hwio = Vec::new();
     let mut direct = Vec::new();
 
     // planning dies: hwio is alive and stops the arm on the SafetyCommand.
     for _ in 0..rounds() {
-        let pid = latest_pid(&run, "planning");
-        let killed = Instant::now();
-        kill(Pid::from_raw(pid), Signal::SIGKILL).expect("kill planning");
-        let at = wait_stop(&ctl, &mut run, killed, "StopMotion after planning died");
-        via_hwio.push(at.duration_since(killed));
+        via_hwio.push(kill_until_stop(
+            &ctl,
+            &mut run,
+            "planning",
+            "StopMotion after planning died",
+        ));
         wait_resumed(&mut run);
     }
 
     // hwio dies: the supervisor stops the arm over its own connection.
     for _ in 0..rounds() {
-        let pid = latest_pid(&run, "hwio");
-        let killed = Instant::now();
-        kill(Pid::from_raw(pid), Signal::SIGKILL).expect("kill hwio");
-        let at = wait_stop(&ctl, &mut run, killed, "StopMotion after hwio died");
-        direct.push(at.duration_since(killed));
-        run.wait_for("direct stop acknowledged", GENEROUS, |l| {
-            l.contains("StopMotion acknowledged by the controller")
-        });
+        direct.push(kill_until_stop(
+            &ctl,
+            &mut run,
+            "hwio",
+            "StopMotion after hwio died",
+        ));
+        run.wait_for_text(
+            "direct stop acknowledged",
+            "StopMotion acknowledged by the controller",
+        );
         // (the fake hwio beats only once connected: resumed means reconnected)
         wait_resumed(&mut run);
     }
 
     // A non-critical stage dying while idle does not stop the arm...
-    let pid = latest_pid(&run, "probe");
+    let pid = run.latest_pid("probe");
     let idle_kill = Instant::now();
-    kill(Pid::from_raw(pid), Signal::SIGKILL).expect("kill probe");
-    run.wait_for("probe back", GENEROUS, |l| {
-        l.contains("started probe (pid") && started_pid(l) != Some(pid)
-    });
-    run.wait_for("probe healthy", GENEROUS, |l| l.contains("probe healthy"));
+    kill_pid(pid, Signal::SIGKILL);
+    run.wait_restarted("probe", pid);
+    run.wait_for_text("probe healthy", "probe healthy");
     std::thread::sleep(Duration::from_millis(500));
     assert!(
         ctl.stops_after(idle_kill).is_empty(),
@@ -141,24 +159,26 @@ fn stage_deaths_and_hangs_stop_the_arm_at_the_controller_then_resume() {
     // ...but during a pick it does.
     std::fs::write(&pick_file, b"1").expect("pick file");
     std::thread::sleep(Duration::from_millis(300));
-    let pid = latest_pid(&run, "probe");
-    let killed = Instant::now();
-    kill(Pid::from_raw(pid), Signal::SIGKILL).expect("kill probe");
-    let at = wait_stop(&ctl, &mut run, killed, "StopMotion after a death mid-pick");
-    via_hwio.push(at.duration_since(killed));
-    run.wait_for("mid-pick reason", GENEROUS, |l| l.contains("during a pick"));
+    via_hwio.push(kill_until_stop(
+        &ctl,
+        &mut run,
+        "probe",
+        "StopMotion after a death mid-pick",
+    ));
+    run.wait_for_text("mid-pick reason", "during a pick");
     std::fs::remove_file(&pick_file).expect("rm pick file");
     wait_resumed(&mut run);
 
     // hwio hangs (SIGSTOP): found by its heartbeat deadline, killed, then the direct stop.
-    let pid = latest_pid(&run, "hwio");
-    let stopped = Instant::now();
-    kill(Pid::from_raw(pid), Signal::SIGSTOP).expect("sigstop hwio");
-    let at = wait_stop(&ctl, &mut run, stopped, "StopMotion after hwio hung");
-    let hang_to_stop = at.duration_since(stopped);
-    run.wait_for("hwio hang", GENEROUS, |l| {
-        l.contains(&format!("hwio (pid {pid}) failed: no heartbeat"))
-    });
+    let pid = run.latest_pid("hwio");
+    let hang_to_stop = signal_until_stop(
+        &ctl,
+        &mut run,
+        "hwio",
+        Signal::SIGSTOP,
+        "StopMotion after hwio hung",
+    );
+    run.wait_for_text("hwio hang", &format!("hwio (pid {pid}) failed: no heartbeat"));
     wait_resumed(&mut run);
 
     let (p50, p99, max) = percentiles_ms(&via_hwio);
@@ -180,8 +200,7 @@ fn stage_deaths_and_hangs_stop_the_arm_at_the_controller_then_resume() {
     for d in via_hwio.iter().chain(&direct) {
         assert!(*d < Duration::from_secs(5), "a stop took {d:?}");
     }
-    run.signal(Signal::SIGTERM);
-    assert!(run.wait_exit(GENEROUS).success());
+    assert!(run.stop_with(Signal::SIGTERM).success());
     let _ = std::fs::remove_dir_all(&bins);
 }
 
@@ -191,77 +210,46 @@ fn stage_deaths_and_hangs_stop_the_arm_at_the_controller_then_resume() {
 #[test]
 fn real_hwio_stops_the_arm_and_the_supervisor_stops_it_when_hwio_dies() {
     use pepper_shared_types::ipc::{create_named_node, MessageSubscriber, RequestClient};
-    use pepper_shared_types::{ArmState, PickOutcome, PickPhase, PickRequest, PickResult, FORMAT_VERSION};
-    use pepper_sim::emulators::{Fr5EmulatorConfig, Stm32Emulator, Stm32EmulatorConfig};
-
-    if !has_binary("hwio") || !has_binary("planning") {
-        eprintln!("pepper-hwio / pepper-planning not built: skipped");
-        return;
-    }
-    let defaults = pepper_config::Config::default();
-    let ctl = Controller::start_with(Fr5EmulatorConfig {
-        initial_pose: defaults.arm.initial_pose,
-        ..Default::default()
-    });
-    let board = Stm32Emulator::start(Stm32EmulatorConfig::default(), None).expect("STM32 emulator");
+    use pepper_shared_types::{ArmState, PickOutcome, PickPhase, PickRequest, PickResult};
+    let (ctl, board) = real_hardware();
     let ns = unique_namespace("realhwio");
-    let cfg_path = write_config("realhwio", "");
-    let log_path = cfg_path.with_file_name("harvest.sqlite");
-    let toml = config(&ns, ctl.rpc_port())
-        .replace(
-            "[effector]\ndevice = \"/nonexistent/pepper-test-effector\"",
-            &format!("[effector]\ndevice = \"{}\"", board.device_path().display()),
-        )
-        .replace(
-            "call_timeout_ms = 2000",
-            &format!(
-                "call_timeout_ms = 2000\nstate_port = {}",
-                ctl.emu.state_addr().port()
-            ),
-        )
-        + &format!("[planning]\nharvest_log_path = \"{}\"\n", log_path.display());
-    let cfg = write_config("realhwio", &toml);
-    let cfg_s = path_str(&cfg);
-    let mut run = Spawned::new(
-        &bin_dir().join("pepper"),
-        &["run", "--config", &cfg_s],
-        &repo_root(),
+    let dir = fresh_temp_dir("realhwio");
+    let toml = hardware_config(
+        &ns,
+        (ctl.rpc_port(), ctl.state_port()),
+        board.device_path(),
+        "call_timeout_ms = 2000",
+        &dir.join("harvest.sqlite"),
     );
-    run.wait_for("all healthy", GENEROUS, |l| l.contains("all 3 stages healthy"));
-    seen_or_wait(&mut run, "hwio ready", "ready for picks");
+    let mut run = Spawned::pepper_run(&write_config_in(&dir, &toml));
+    run.wait_until_healthy(3);
+    run.seen_or_wait_for("hwio ready", "ready for picks");
     let mut via_hwio = Vec::new();
     let mut direct = Vec::new();
 
     for _ in 0..3 {
-        let pid = latest_pid(&run, "planning");
-        let killed = Instant::now();
-        kill(Pid::from_raw(pid), Signal::SIGKILL).expect("kill planning");
-        let at = wait_stop(&ctl, &mut run, killed, "StopMotion from hwio after planning died");
-        via_hwio.push(at.duration_since(killed));
+        let what = "StopMotion from hwio after planning died";
+        via_hwio.push(kill_until_stop(&ctl, &mut run, "planning", what));
         wait_resumed(&mut run);
-        run.wait_for("hwio back home", GENEROUS, |l| l.contains("accepting picks"));
+        run.wait_for_text("hwio back home", "accepting picks");
     }
     for _ in 0..3 {
-        let pid = latest_pid(&run, "hwio");
         let board_before = board.commands().len();
-        let killed = Instant::now();
-        kill(Pid::from_raw(pid), Signal::SIGKILL).expect("kill hwio");
-        let at = wait_stop(&ctl, &mut run, killed, "direct StopMotion after hwio died");
-        direct.push(at.duration_since(killed));
-        run.wait_for("direct stop", GENEROUS, |l| {
-            l.contains("StopMotion acknowledged by the controller")
+        direct.push(kill_until_stop(
+            &ctl,
+            &mut run,
+            "hwio",
+            "direct StopMotion after hwio died",
+        ));
+        run.wait_for_text("direct stop", "StopMotion acknowledged by the controller");
+        wait_until("the end-effector's stop", 20, || {
+            board.commands()[board_before..]
+                .iter()
+                .any(|(_, c)| format!("{c:?}").starts_with("Stop"))
         });
-        let deadline = Instant::now() + GENEROUS;
-        while !board.commands()[board_before..]
-            .iter()
-            .any(|(_, c)| format!("{c:?}").starts_with("Stop"))
-        {
-            assert!(Instant::now() < deadline, "the end-effector never got its stop");
-            std::thread::sleep(Duration::from_millis(20));
-        }
-        run.wait_for("hwio ready again", GENEROUS, |l| l.contains("ready for picks"));
+        run.wait_for_text("hwio ready again", "ready for picks");
         wait_resumed(&mut run);
-        run.wait_for("hwio back home", GENEROUS, |l| l.contains("accepting picks"));
+        run.wait_for_text("hwio back home", "accepting picks");
     }
 
     // A pick of our own (we play planning's part), and the probe dies in the middle of it.
@@ -270,37 +258,22 @@ fn real_hwio_stops_the_arm_and_the_supervisor_stops_it_when_hwio_dies() {
         .expect("pick client");
     let arm = MessageSubscriber::<ArmState>::new(&node, &pepper_shared_types::arm_state(&ns)).expect("arm");
     let request = PickRequest {
-        format_version: FORMAT_VERSION,
-        _pad: 0,
-        request_id: 0xfeed_0001,
-        track_id: 1,
-        target_base_mm: [150.0, 600.0, 400.0],
         requested_time_ns: pepper_shared_types::time::monotonic_ns(),
+        ..pick_request(0xfeed_0001, 1, FRUIT_A)
     };
     let pending = client.send(&request).expect("send pick");
-    let deadline = Instant::now() + GENEROUS;
-    loop {
-        assert!(Instant::now() < deadline, "the pick never started");
-        if let Ok(Some(a)) = arm.receive() {
-            if PickPhase::from_u32(a.phase).is_some_and(|p| p != PickPhase::Idle) && a.pick_request_id != 0 {
-                break;
-            }
-        }
-        std::thread::sleep(Duration::from_millis(5));
-    }
-    let pid = latest_pid(&run, "probe");
-    let killed = Instant::now();
-    kill(Pid::from_raw(pid), Signal::SIGKILL).expect("kill probe");
-    let at = wait_stop(&ctl, &mut run, killed, "StopMotion after a death mid-pick");
-    via_hwio.push(at.duration_since(killed));
-    let deadline = Instant::now() + GENEROUS;
-    let result = loop {
-        assert!(Instant::now() < deadline, "no pick result");
-        if let Ok(Some(r)) = client.receive(&pending) {
-            break r;
-        }
-        std::thread::sleep(Duration::from_millis(10));
-    };
+    wait_until("the pick to start", 5, || {
+        arm.receive().ok().flatten().is_some_and(|a| {
+            PickPhase::from_u32(a.phase).is_some_and(|p| p != PickPhase::Idle) && a.pick_request_id != 0
+        })
+    });
+    via_hwio.push(kill_until_stop(
+        &ctl,
+        &mut run,
+        "probe",
+        "StopMotion after a death mid-pick",
+    ));
+    let result = wait_for_some("a pick result", 10, || client.receive(&pending).ok().flatten());
     assert_eq!(
         result.outcome,
         PickOutcome::Aborted as u32,
@@ -322,8 +295,7 @@ fn real_hwio_stops_the_arm_and_the_supervisor_stops_it_when_hwio_dies() {
     for d in via_hwio.iter().chain(&direct) {
         assert!(*d < Duration::from_secs(5), "a stop took {d:?}");
     }
-    run.signal(Signal::SIGTERM);
-    assert!(run.wait_exit(GENEROUS).success());
+    assert!(run.stop_with(Signal::SIGTERM).success());
 }
 
 /// Too many restarts of one stage escalate: the arm is stopped (hwio alive: by hwio), the run
@@ -334,31 +306,19 @@ fn restart_limit_escalates_to_a_safe_stop_and_ends_the_run() {
     let ns = unique_namespace("escalate");
     let toml = config(&ns, ctl.rpc_port()).replace("max_restarts = 100", "max_restarts = 1");
     let cfg = write_config("escalate", &toml);
-    let bins = bin_dir_with_fakes("escalate", &["hwio", "planning"]);
-    let cfg_s = path_str(&cfg);
-    let mut run = Spawned::with_env(
-        &bin_dir().join("pepper"),
-        &["run", "--config", &cfg_s],
-        &repo_root(),
-        &[("PEPPER_BIN_DIR", &path_str(&bins))],
-    );
-    run.wait_for("all healthy", GENEROUS, |l| l.contains("all 3 stages healthy"));
-    let first = latest_pid(&run, "probe");
-    kill(Pid::from_raw(first), Signal::SIGKILL).expect("kill probe");
-    run.wait_for("probe back", GENEROUS, |l| {
-        l.contains("started probe (pid") && started_pid(l) != Some(first)
-    });
-    let second = latest_pid(&run, "probe");
+    let (mut run, bins) = run_with_fakes("escalate", &cfg, &[]);
+    let first = run.latest_pid("probe");
+    kill_pid(first, Signal::SIGKILL);
+    let second = run.wait_restarted("probe", first);
     let killed = Instant::now();
-    kill(Pid::from_raw(second), Signal::SIGKILL).expect("kill probe again");
-    run.wait_for("escalation", GENEROUS, |l| l.contains("SAFE STOP (escalation"));
+    kill_pid(second, Signal::SIGKILL);
+    run.wait_for_text("escalation", "SAFE STOP (escalation");
     let at = wait_stop(&ctl, &mut run, killed, "StopMotion on escalation");
     eprintln!(
         "escalation -> StopMotion at the controller: {:.1} ms",
         at.duration_since(killed).as_secs_f64() * 1e3
     );
-    let status = run.wait_exit(GENEROUS);
-    run.drain(Duration::from_secs(5));
+    let status = run.wait_end();
     assert!(!status.success(), "the run ends with a failure");
     assert!(
         run.seen
@@ -375,65 +335,45 @@ fn restart_limit_escalates_to_a_safe_stop_and_ends_the_run() {
 /// and the board answer again.
 #[test]
 fn hardware_that_disappears_and_returns_is_survived() {
-    use pepper_sim::emulators::{Fr5EmulatorConfig, Stm32Emulator, Stm32EmulatorConfig};
-    if !has_binary("hwio") || !has_binary("planning") {
-        eprintln!("pepper-hwio / pepper-planning not built: skipped");
-        return;
-    }
-    let defaults = pepper_config::Config::default();
-    let emu_cfg = |rpc_port: u16, state_port: u16| Fr5EmulatorConfig {
-        initial_pose: defaults.arm.initial_pose,
-        rpc_port,
-        state_port,
-        ..Default::default()
-    };
-    let ctl = Controller::start_with(emu_cfg(0, 0));
-    let (rpc_port, state_port) = (ctl.rpc_port(), ctl.emu.state_addr().port());
-    let board = Stm32Emulator::start(Stm32EmulatorConfig::default(), None).expect("STM32 emulator");
-    let cfg_path = write_config("hwgone", "");
+    use pepper_sim::emulators::{Fr5EmulatorConfig, Stm32EmulatorConfig};
+    let (ctl, board) = real_hardware();
+    let (rpc_port, state_port) = (ctl.rpc_port(), ctl.state_port());
+    let dir = fresh_temp_dir("hwgone");
     // The board's pty changes when it comes back: hwio opens it through a link we re-point.
-    let device = cfg_path.with_file_name("effector");
-    let _ = std::fs::remove_file(&device);
+    let device = dir.join("effector");
     std::os::unix::fs::symlink(board.device_path(), &device).expect("device link");
     let ns = unique_namespace("hwgone");
-    let toml = config(&ns, rpc_port)
-        .replace(
-            "[effector]\ndevice = \"/nonexistent/pepper-test-effector\"",
-            &format!("[effector]\ndevice = \"{}\"", device.display()),
-        )
-        .replace(
-            "call_timeout_ms = 2000",
-            &format!("call_timeout_ms = 500\nstate_port = {state_port}\nlink_loss_ms = 1000"),
-        )
-        + &format!(
-            "[planning]\nharvest_log_path = \"{}\"\n",
-            cfg_path.with_file_name("harvest.sqlite").display()
-        );
-    let cfg = write_config("hwgone", &toml);
-    let cfg_s = path_str(&cfg);
-    let mut run = Spawned::new(
-        &bin_dir().join("pepper"),
-        &["run", "--config", &cfg_s],
-        &repo_root(),
+    let toml = hardware_config(
+        &ns,
+        (rpc_port, state_port),
+        &device,
+        "call_timeout_ms = 500\nlink_loss_ms = 1000",
+        &dir.join("harvest.sqlite"),
     );
-    run.wait_for("all healthy", GENEROUS, |l| l.contains("all 3 stages healthy"));
-    seen_or_wait(&mut run, "hwio ready", "ready for picks");
-    let hwio_pid = latest_pid(&run, "hwio");
+    let mut run = Spawned::pepper_run(&write_config_in(&dir, &toml));
+    run.wait_until_healthy(3);
+    run.seen_or_wait_for("hwio ready", "ready for picks");
+    let hwio_pid = run.latest_pid("hwio");
     drop(ctl);
     drop(board);
-    run.wait_for("hwio fails on the lost hardware", GENEROUS, |l| {
-        l.contains(&format!("hwio (pid {hwio_pid}) failed"))
-    });
-    run.wait_for("safe stop", GENEROUS, |l| l.contains("SAFE STOP (hwio"));
+    run.wait_for_text(
+        "hwio fails on the lost hardware",
+        &format!("hwio (pid {hwio_pid}) failed"),
+    );
+    run.wait_for_text("safe stop", "SAFE STOP (hwio");
     std::thread::sleep(Duration::from_secs(2));
     // The hardware returns on the same addresses.
-    let ctl = Controller::start_with(emu_cfg(rpc_port, state_port));
-    let board = Stm32Emulator::start(Stm32EmulatorConfig::default(), None).expect("STM32 emulator");
+    let ctl = Controller::start_with(Fr5EmulatorConfig {
+        rpc_port,
+        state_port,
+        ..fr5_at_initial_pose()
+    });
+    let board = start_board(Stm32EmulatorConfig::default());
     let _ = std::fs::remove_file(&device);
     std::os::unix::fs::symlink(board.device_path(), &device).expect("device link");
-    run.wait_for("hwio ready again", GENEROUS, |l| l.contains("ready for picks"));
+    run.wait_for_text("hwio ready again", "ready for picks");
     wait_resumed(&mut run);
-    run.wait_for("back home", GENEROUS, |l| l.contains("accepting picks"));
+    run.wait_for_text("back home", "accepting picks");
     assert!(
         ctl.emu
             .commands()
@@ -441,6 +381,5 @@ fn hardware_that_disappears_and_returns_is_survived() {
             .any(|c| c.method == "MoveJ" || c.method == "MoveL"),
         "the arm was driven home on the returned controller"
     );
-    run.signal(Signal::SIGTERM);
-    assert!(run.wait_exit(GENEROUS).success());
+    assert!(run.stop_with(Signal::SIGTERM).success());
 }

@@ -6,7 +6,7 @@
 //! pepper-probe --bins` first.
 
 use nix::sys::signal::Signal;
-use pepper_integration_tests::*;
+use pepper_test_fixture::*;
 use std::io::BufRead;
 use std::net::TcpStream;
 use std::path::Path;
@@ -15,15 +15,13 @@ use std::time::{Duration, Instant};
 #[test]
 fn pepper_run_streams_rendered_frames_of_the_simulated_field_through_capture() {
     let ns = unique_namespace("simcap");
-    let dir = std::env::temp_dir().join(format!("pepper-test-{}-simcap-files", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).expect("temp dir");
+    let dir = fresh_temp_dir("simcap-files");
     let link = dir.join("stm32");
     let truth = dir.join("truth.jsonl");
     let (rpc_port, state_port) = (free_port(), free_port());
-    let cfg = write_config(
-        "simcap",
-        &format!(
+    let cfg = write_config_in(
+        &dir,
+        &(format!(
             r#"
 [ipc]
 namespace = "{ns}"
@@ -32,33 +30,21 @@ backend = "sim"
 width = 320
 height = 180
 fps = 10
-[arm]
-controller_host = "127.0.0.1"
-rpc_port = {rpc_port}
-state_port = {state_port}
-[effector]
+{arm}[effector]
 device = "{link}"
 [sim]
 seed = 5
 plants = 2
 plants_per_row = 2
 ground_truth_path = "{truth}"
-[supervisor]
-stages = ["sim", "capture", "probe"]
-heartbeat_period_ms = 100
-heartbeat_deadline_ms = 60000
-restart_backoff_initial_ms = 100
 "#,
+            arm = loopback_arm_toml(rpc_port, state_port),
             link = link.display(),
             truth = truth.display()
-        ),
+        ) + &supervisor_toml(&["sim", "capture", "probe"], 60000)),
     );
-    let cfg_s = cfg.display().to_string();
-    let mut run = Spawned::new(
-        &bin_dir().join("pepper"),
-        &["run", "--config", &cfg_s],
-        &repo_root(),
-    );
+    let cfg_s = path_str(&cfg);
+    let mut run = Spawned::pepper_run(&cfg);
     run.wait_for("the probe reporting rendered frames", GENEROUS * 2, |l| {
         l.starts_with("[probe]")
             && probe_counts(l).is_some_and(|(ok, bad)| {
@@ -100,8 +86,7 @@ restart_backoff_initial_ms = 100
         assert!(x1 <= 319.0 && f["occlusion_fraction"].as_f64().is_some());
     }
 
-    run.signal(Signal::SIGINT);
-    let status = run.wait_exit(GENEROUS);
+    let status = run.stop_with(Signal::SIGINT);
     assert!(status.success(), "clean exit after SIGINT: {status:?}");
     run.drain(Duration::from_secs(5));
     for stage in ["sim", "capture", "probe"] {

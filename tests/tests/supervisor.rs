@@ -2,25 +2,32 @@
 //! creates, and `pepper status` reflecting restarts.
 
 use nix::sys::signal::Signal;
-use pepper_integration_tests::*;
+use pepper_test_fixture::*;
 use std::os::unix::net::UnixDatagram;
 use std::time::{Duration, Instant};
 
 fn config(ns: &str) -> String {
-    format!(
-        r#"
-[ipc]
-namespace = "{ns}"
-[camera]
-backend = "synthetic"
-width = 160
-height = 120
-fps = 30
+    synthetic_camera_toml(ns, 160, 120, 30)
+        + r#"
 [supervisor]
 stages = ["capture", "probe"]
 heartbeat_deadline_ms = 3000
 "#
-    )
+}
+
+/// `pepper run` of `toml`, with the pid of its first probe once both stages are healthy.
+fn start(test: &str, toml: &str) -> (Spawned, std::path::PathBuf, i32) {
+    let cfg = write_config(test, toml);
+    let mut run = Spawned::pepper_run(&cfg);
+    let probe_pid = run.wait_started("probe");
+    run.wait_until_healthy(2);
+    (run, cfg, probe_pid)
+}
+
+/// Waits for a new probe (not `old`) to start and become healthy.
+fn wait_probe_back(run: &mut Spawned, old: i32) {
+    run.wait_restarted("probe", old);
+    run.wait_for_text("probe healthy again", "probe healthy");
 }
 
 #[test]
@@ -32,12 +39,9 @@ fn systemd_notify_ready_watchdog_status_stopping() {
     let sock = UnixDatagram::bind(&sock_path).expect("bind notify socket");
     sock.set_read_timeout(Some(Duration::from_millis(200)))
         .expect("timeout");
-    let cfg_s = cfg.display().to_string();
-    let sock_s = sock_path.display().to_string();
-    let mut run = Spawned::with_env(
-        &bin_dir().join("pepper"),
-        &["run", "--config", &cfg_s],
-        &repo_root(),
+    let sock_s = path_str(&sock_path);
+    let mut run = Spawned::pepper_run_with_env(
+        &cfg,
         // 400 ms watchdog: the supervisor must ping every 200 ms.
         &[("NOTIFY_SOCKET", &sock_s), ("WATCHDOG_USEC", "400000")],
     );
@@ -74,8 +78,7 @@ fn systemd_notify_ready_watchdog_status_stopping() {
         messages.iter().any(|m| m == "STATUS=2/2 stages healthy"),
         "{messages:?}"
     );
-    run.signal(Signal::SIGTERM);
-    assert!(run.wait_exit(GENEROUS).success());
+    assert!(run.stop_with(Signal::SIGTERM).success());
     let stop_deadline = Instant::now() + Duration::from_secs(10);
     while Instant::now() < stop_deadline && !messages.iter().any(|m| m == "STOPPING=1") {
         if let Ok(n) = sock.recv(&mut buf) {
@@ -87,13 +90,8 @@ fn systemd_notify_ready_watchdog_status_stopping() {
 }
 
 fn status_json(cfg: &str) -> serde_json::Value {
-    let mut st = Spawned::new(
-        &bin_dir().join("pepper"),
-        &["status", "--json", "--config", cfg],
-        &repo_root(),
-    );
-    assert!(st.wait_exit(GENEROUS).success(), "pepper status failed");
-    st.drain(Duration::from_secs(5));
+    let mut st = Spawned::pepper(&["status", "--json", "--config", cfg]);
+    assert!(st.wait_end().success(), "pepper status failed");
     let line = st
         .seen
         .iter()
@@ -114,60 +112,36 @@ fn stage<'a>(v: &'a serde_json::Value, name: &str) -> &'a serde_json::Value {
 
 #[test]
 fn status_shows_pids_states_and_restarts() {
-    let ns = unique_namespace("status");
-    let cfg = write_config("status", &config(&ns));
-    let cfg_s = cfg.display().to_string();
-    let mut run = Spawned::new(
-        &bin_dir().join("pepper"),
-        &["run", "--config", &cfg_s],
-        &repo_root(),
-    );
-    let probe_line = run.wait_for("probe started", GENEROUS, |l| l.contains("started probe (pid"));
-    let probe_pid = started_pid(&probe_line).expect("pid");
-    run.wait_for("all healthy", GENEROUS, |l| l.contains("all 2 stages healthy"));
+    let (mut run, cfg, probe_pid) = start("status", &config(&unique_namespace("status")));
+    let cfg_s = path_str(&cfg);
     let v = status_json(&cfg_s);
     assert_eq!(v["all_healthy"], true);
     assert_eq!(stage(&v, "probe")["pid"], probe_pid);
     assert_eq!(stage(&v, "probe")["state"], "healthy");
     assert_eq!(stage(&v, "probe")["restarts"], 0);
 
-    nix::sys::signal::kill(nix::unistd::Pid::from_raw(probe_pid), Signal::SIGKILL).expect("kill");
-    run.wait_for("probe restarted", GENEROUS, |l| {
-        l.contains("started probe (pid") && started_pid(l) != Some(probe_pid)
-    });
-    run.wait_for("probe healthy again", GENEROUS, |l| l.contains("probe healthy"));
-    let deadline = Instant::now() + GENEROUS;
-    loop {
+    kill_pid(probe_pid, Signal::SIGKILL);
+    wait_probe_back(&mut run, probe_pid);
+    wait_until("status to show the restart", 300, || {
         let v = status_json(&cfg_s);
         let p = stage(&v, "probe");
         if p["restarts"] == 1 && p["state"] == "healthy" {
             assert_eq!(p["last_exit"], "killed by SIGKILL");
             assert_ne!(p["pid"], probe_pid);
-            break;
+            return true;
         }
-        assert!(Instant::now() < deadline, "status never showed the restart: {v}");
-        std::thread::sleep(Duration::from_millis(300));
-    }
-    run.signal(Signal::SIGTERM);
-    assert!(run.wait_exit(GENEROUS).success());
+        false
+    });
+    assert!(run.stop_with(Signal::SIGTERM).success());
 }
 
 #[test]
 fn sigstopped_stage_is_detected_by_its_heartbeat_deadline_killed_and_restarted() {
     let ns = unique_namespace("sigstop");
     let toml = config(&ns).replace("heartbeat_deadline_ms = 3000", "heartbeat_deadline_ms = 600");
-    let cfg = write_config("sigstop", &toml);
-    let cfg_s = cfg.display().to_string();
-    let mut run = Spawned::new(
-        &bin_dir().join("pepper"),
-        &["run", "--config", &cfg_s],
-        &repo_root(),
-    );
-    let probe_line = run.wait_for("probe started", GENEROUS, |l| l.contains("started probe (pid"));
-    let probe_pid = started_pid(&probe_line).expect("pid");
-    run.wait_for("all healthy", GENEROUS, |l| l.contains("all 2 stages healthy"));
+    let (mut run, _cfg, probe_pid) = start("sigstop", &toml);
     let stopped_at = Instant::now();
-    nix::sys::signal::kill(nix::unistd::Pid::from_raw(probe_pid), Signal::SIGSTOP).expect("stop");
+    kill_pid(probe_pid, Signal::SIGSTOP);
     let hung = run.wait_for("hang detected", GENEROUS, |l| {
         l.contains(&format!("probe (pid {probe_pid}) failed"))
     });
@@ -178,16 +152,9 @@ fn sigstopped_stage_is_detected_by_its_heartbeat_deadline_killed_and_restarted()
         "a hang is a missed deadline, not a guess: detected after {detected_after:?}"
     );
     // Lost heartbeats put the arm into the safe state (here: no hwio, the command is published).
-    run.wait_for("safe stop for the hang", GENEROUS, |l| {
-        l.contains("SAFE STOP (probe no heartbeat")
-    });
-    run.wait_for("probe restarted", GENEROUS, |l| {
-        l.contains("started probe (pid") && started_pid(l) != Some(probe_pid)
-    });
-    run.wait_for("probe healthy again", GENEROUS, |l| l.contains("probe healthy"));
-    run.wait_for("resume", GENEROUS, |l| {
-        l.contains("every stage healthy again: Resume")
-    });
+    run.wait_for_text("safe stop for the hang", "SAFE STOP (probe no heartbeat");
+    wait_probe_back(&mut run, probe_pid);
+    run.wait_for_text("resume", "every stage healthy again: Resume");
     assert!(
         !std::path::Path::new(&format!("/proc/{probe_pid}")).exists()
             || std::fs::read_to_string(format!("/proc/{probe_pid}/stat"))
@@ -195,6 +162,5 @@ fn sigstopped_stage_is_detected_by_its_heartbeat_deadline_killed_and_restarted()
                 .unwrap_or(true),
         "the hung process was killed"
     );
-    run.signal(Signal::SIGTERM);
-    assert!(run.wait_exit(GENEROUS).success());
+    assert!(run.stop_with(Signal::SIGTERM).success());
 }

@@ -4,13 +4,12 @@
 //! SIGTERM ends the process with status 0.
 
 use nix::sys::signal::Signal;
-use pepper_integration_tests::*;
 use pepper_shared_types::ipc::{create_named_node, FramePublisher, MessagePublisher, MessageSubscriber};
 use pepper_shared_types::{
-    Detection, DetectionList, DistortionModel, FrameHeader, Intrinsics, PixelBox, TrackList,
-    COLOR_BYTES_PER_PIXEL, DEPTH_BYTES_PER_PIXEL, FRAME_FLAG_DEPTH_ALIGNED, TRACK_FLAG_HAS_RAW_POINT,
-    TRACK_FLAG_HAS_SMOOTHED_POINT,
+    DetectionList, FrameHeader, Intrinsics, TrackList, COLOR_BYTES_PER_PIXEL, DEPTH_BYTES_PER_PIXEL,
+    FRAME_FLAG_DEPTH_ALIGNED, TRACK_FLAG_HAS_RAW_POINT, TRACK_FLAG_HAS_SMOOTHED_POINT,
 };
+use pepper_test_fixture::*;
 use std::collections::{HashMap, HashSet};
 use std::time::{Duration, Instant};
 
@@ -22,15 +21,7 @@ const TRUTH_MM: [[f64; 3]; 3] = [[-60.0, 20.0, 450.0], [40.0, -35.0, 600.0], [90
 const BOX_HALF_PX: f64 = 10.0;
 
 fn intrinsics() -> Intrinsics {
-    Intrinsics {
-        fx_px: 300.0,
-        fy_px: 300.0,
-        cx_px: 160.0,
-        cy_px: 120.0,
-        coeffs: [0.0; 5],
-        model: DistortionModel::None as u32,
-        _pad: 0,
-    }
+    pinhole(300.0, 300.0, 160.0, 120.0)
 }
 
 fn project(p: [f64; 3]) -> [f64; 2] {
@@ -74,16 +65,7 @@ fn detections(seq: u64, rng: &mut Lcg) -> DetectionList {
         let c = project(p);
         let (cx, cy) = (c[0] + 0.7 * rng.next(), c[1] + 0.7 * rng.next());
         let half = BOX_HALF_PX * (1.0 + 0.03 * rng.next());
-        l.push(Detection {
-            bbox: PixelBox {
-                x_min_px: (cx - half) as f32,
-                y_min_px: (cy - half) as f32,
-                x_max_px: (cx + half) as f32,
-                y_max_px: (cy + half) as f32,
-            },
-            confidence: 0.9,
-            class_id: 0,
-        });
+        l.push(square_detection([cx, cy], half, 0.9));
     }
     l
 }
@@ -96,14 +78,8 @@ fn tracks_have_stable_ids_and_picking_points_at_the_truth() {
         "trackproc",
         &format!("[ipc]\nnamespace = \"{ns}\"\n[supervisor]\nheartbeat_period_ms = 100\n"),
     );
-    let mut proc = Spawned::new(
-        &bin_dir().join("pepper-tracking"),
-        &["--config", &cfg.display().to_string()],
-        &repo_root(),
-    );
-    proc.wait_for("tracking ready", GENEROUS, |l| {
-        l.contains("waiting for detections")
-    });
+    let mut proc = Spawned::stage("pepper-tracking", &cfg);
+    proc.wait_for_text("tracking ready", "waiting for detections");
 
     let node = create_named_node("trackproc-test").expect("node");
     let payload = (W * H) as usize * (COLOR_BYTES_PER_PIXEL + DEPTH_BYTES_PER_PIXEL);
@@ -192,12 +168,9 @@ fn tracks_have_stable_ids_and_picking_points_at_the_truth() {
     for tr in last.as_slice() {
         assert_ne!(tr.flags & TRACK_FLAG_HAS_SMOOTHED_POINT, 0);
         let p = tr.point_smoothed_camera_mm.map(f64::from);
-        let dist = |a: [f64; 3], b: [f64; 3]| {
-            ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
-        };
         let (best, err) = TRUTH_MM
             .iter()
-            .map(|t| (t, dist(*t, p)))
+            .map(|t| (t, distance_mm(t, &p)))
             .min_by(|a, b| a.1.total_cmp(&b.1))
             .expect("truth");
         assert!(
@@ -208,8 +181,7 @@ fn tracks_have_stable_ids_and_picking_points_at_the_truth() {
         assert!(tr.is_stable(), "track {} stable", tr.track_id);
     }
 
-    proc.signal(Signal::SIGTERM);
-    let status = proc.wait_exit(GENEROUS);
+    let status = proc.stop_with(Signal::SIGTERM);
     assert!(status.success(), "exit 0 on SIGTERM: {status:?}");
     proc.drain(Duration::from_secs(2));
     assert!(

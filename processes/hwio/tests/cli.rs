@@ -1,7 +1,17 @@
 //! The bring-up commands against the emulators.
 
 use pepper_hwio::cli::{run_arm, run_effector, ArmArgs, ArmCommand, EffectorArgs, EffectorCommand};
-use pepper_sim::emulators::{Fr5Emulator, Fr5EmulatorConfig, Stm32Emulator, Stm32EmulatorConfig};
+use pepper_sim::emulators::{Fr5Emulator, Stm32EmulatorConfig};
+use pepper_test_fixture::{start_board, Controller};
+
+fn effector_args(device: &str, command: EffectorCommand) -> EffectorArgs {
+    EffectorArgs {
+        config: pepper_config::DEFAULT_CONFIG_PATH.into(),
+        device: Some(device.into()),
+        baud: None,
+        command,
+    }
+}
 
 fn arm_args(emu: &Fr5Emulator, command: ArmCommand) -> ArmArgs {
     ArmArgs {
@@ -16,12 +26,7 @@ fn arm_args(emu: &Fr5Emulator, command: ArmCommand) -> ArmArgs {
 #[test]
 fn arm_commands_move_check_and_refuse() {
     let cfg = pepper_config::Config::default();
-    let emu = Fr5Emulator::start(Fr5EmulatorConfig {
-        time_scale: 10.0,
-        initial_pose: cfg.arm.initial_pose,
-        ..Default::default()
-    })
-    .unwrap();
+    let emu = Controller::at_initial_pose(10.0).emu;
     run_arm(&arm_args(&emu, ArmCommand::Status), &cfg).unwrap();
     let mv = ArmCommand::Move {
         x: 150.0,
@@ -62,14 +67,10 @@ fn arm_commands_move_check_and_refuse() {
 #[test]
 fn effector_commands_over_the_pty() {
     let cfg = pepper_config::Config::default();
-    let board = Stm32Emulator::start(
-        Stm32EmulatorConfig {
-            time_scale: 5.0,
-            ..Default::default()
-        },
-        None,
-    )
-    .unwrap();
+    let board = start_board(Stm32EmulatorConfig {
+        time_scale: 5.0,
+        ..Default::default()
+    });
     let dev = board.device_path().to_string_lossy().to_string();
     for command in [
         EffectorCommand::Ping,
@@ -80,31 +81,16 @@ fn effector_commands_over_the_pty() {
         EffectorCommand::Stop,
         EffectorCommand::Reset,
     ] {
-        let args = EffectorArgs {
-            config: pepper_config::DEFAULT_CONFIG_PATH.into(),
-            device: Some(dev.clone()),
-            baud: None,
-            command: command.clone(),
-        };
-        run_effector(&args, &cfg).unwrap_or_else(|e| panic!("{command:?}: {e}"));
+        run_effector(&effector_args(&dev, command.clone()), &cfg)
+            .unwrap_or_else(|e| panic!("{command:?}: {e}"));
     }
     assert!(
         (board.snapshot().width_mm - 30.0).abs() < 0.1,
         "{:?}",
         board.snapshot()
     );
-    let bad = EffectorArgs {
-        config: pepper_config::DEFAULT_CONFIG_PATH.into(),
-        device: Some(dev),
-        baud: None,
-        command: EffectorCommand::Open { width_mm: 80.0 },
-    };
+    let bad = effector_args(&dev, EffectorCommand::Open { width_mm: 80.0 });
     assert!(run_effector(&bad, &cfg).is_err());
-    let missing = EffectorArgs {
-        config: pepper_config::DEFAULT_CONFIG_PATH.into(),
-        device: Some("/dev/pepper-no-such-tty".into()),
-        baud: None,
-        command: EffectorCommand::Status,
-    };
+    let missing = effector_args("/dev/pepper-no-such-tty", EffectorCommand::Status);
     assert!(run_effector(&missing, &cfg).is_err());
 }

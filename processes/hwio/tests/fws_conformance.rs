@@ -6,10 +6,11 @@
 //! Without the venv these tests SKIP with a message, unless PEPPER_REQUIRE_FWS=1 (CI), which
 //! turns a missing venv into a failure.
 
-use pepper_hwio::fr5::{Fr5, Fr5Error, Fr5Settings, IkKind, MoveL};
+use pepper_hwio::fr5::{Fr5, Fr5Error, IkKind, MoveL};
 use pepper_hwio::rpc::RpcError;
 use pepper_hwio::state_stream::StateStream;
 use pepper_hwio::xmlrpc::Value;
+use pepper_test_fixture::drivers::connect_fr5;
 use std::io::{BufRead, BufReader, Write};
 use std::path::PathBuf;
 use std::process::{Child, ChildStdin, ChildStdout, Command, Stdio};
@@ -82,14 +83,8 @@ impl Fake {
     }
 
     fn driver(&self) -> Fr5 {
-        Fr5::new(&Fr5Settings {
-            host: "127.0.0.1".into(),
-            rpc_port: self.rpc_port,
-            state_port: self.stream_port,
-            call_timeout: Duration::from_secs(5),
-            // The fake pushes 10 frames/s.
-            stream_stale: Duration::from_millis(1500),
-        })
+        // The fake pushes 10 frames/s: 1.5 s without one is stale.
+        connect_fr5(self.rpc_port, self.stream_port)
     }
 }
 

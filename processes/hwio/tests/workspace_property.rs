@@ -2,13 +2,11 @@
 //! emulator's command record; and every motion command that does go out targets a point
 //! inside the box.
 
-mod common;
-
-use common::*;
 use pepper_shared_types::PickOutcome;
+use pepper_test_fixture::drivers::DriverRig;
+use pepper_test_fixture::{lucky_physics, two_fruits};
 use proptest::prelude::*;
 use std::cell::RefCell;
-use std::sync::atomic::AtomicBool;
 
 fn target() -> impl Strategy<Value = [f64; 3]> {
     prop_oneof![
@@ -33,7 +31,7 @@ fn target() -> impl Strategy<Value = [f64; 3]> {
 
 #[test]
 fn no_out_of_workspace_target_ever_moves_the_arm() {
-    let rig = RefCell::new(rig_with(20.0, lucky(), field()));
+    let rig = RefCell::new(DriverRig::start_with(20.0, lucky_physics(), two_fruits()));
     let outcomes = RefCell::new(std::collections::BTreeMap::<String, u32>::new());
     let cfg = pepper_config::ArmConfig::default();
     let inside =
@@ -47,10 +45,9 @@ fn no_out_of_workspace_target_ever_moves_the_arm() {
         .run(&target(), |t| {
             let mut guard = rig.borrow_mut();
             let r = &mut *guard;
-            r.fr5_emu.clear_record();
-            let abort = AtomicBool::new(false);
-            let rep = r.cycle.run(&mut r.arm, &mut r.gripper, t, &abort, &mut |_| {});
-            let moves = r.fr5_emu.motion_commands();
+            r.emu.fr5.clear_record();
+            let (rep, _) = r.pick(t);
+            let moves = r.emu.fr5.motion_commands();
             *outcomes
                 .borrow_mut()
                 .entry(format!("{:?}", rep.outcome))

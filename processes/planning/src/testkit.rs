@@ -24,22 +24,16 @@ pub fn home_base_T_camera() -> Isometry3<f64> {
     pose::base_T_camera(&s.home_base_T_tool, &s.tool_T_camera)
 }
 
-pub const READY: u32 = ARM_FLAG_CONNECTED | ARM_FLAG_STREAM_FRESH | ARM_FLAG_EFFECTOR_OK;
+pub const READY: u32 = pepper_test_fixture::READY_ARM_FLAGS;
 
 pub fn arm_state(time_ns: u64, base_T_tool: &Isometry3<f64>, flags: u32, phase: PickPhase) -> ArmState {
-    ArmState {
-        format_version: FORMAT_VERSION,
-        flags,
+    pepper_test_fixture::arm_state(
         time_ns,
-        base_T_tool: pose::isometry_to_row_major(base_T_tool),
-        tcp_pose: pose::isometry_to_fr5_pose(base_T_tool),
-        joints_deg: [0.0; 6],
-        pick_request_id: 0,
-        phase: phase as u32,
-        error_main: 0,
-        error_sub: 0,
-        _pad: 0,
-    }
+        pose::isometry_to_row_major(base_T_tool),
+        pose::isometry_to_fr5_pose(base_T_tool),
+        flags,
+        phase,
+    )
 }
 
 pub fn home_state(time_ns: u64) -> ArmState {
@@ -56,40 +50,20 @@ pub fn moving_state(time_ns: u64) -> ArmState {
     )
 }
 
+/// A track 10 frames old at `camera_mm`, stable or not yet.
 pub fn track(track_id: u64, camera_mm: [f64; 3], stable: bool) -> Track {
-    let mut flags = TRACK_FLAG_HAS_SMOOTHED_POINT | TRACK_FLAG_HAS_RAW_POINT;
-    if stable {
-        flags |= TRACK_FLAG_STABLE;
+    let mut t = pepper_test_fixture::stable_track(track_id, camera_mm);
+    if !stable {
+        t.flags &= !TRACK_FLAG_STABLE;
     }
-    let p = camera_mm.map(|v| v as f32);
-    Track {
-        track_id,
-        bbox: PixelBox {
-            x_min_px: 100.0,
-            y_min_px: 100.0,
-            x_max_px: 140.0,
-            y_max_px: 140.0,
-        },
-        center_filtered_px: [120.0, 120.0],
-        point_raw_camera_mm: p,
-        point_smoothed_camera_mm: p,
-        confidence: 0.9,
-        state: TrackState::Tracked as u32,
-        flags,
-        age_frames: 10,
-        frames_missing: 0,
-        _pad: 0,
-    }
+    t.age_frames = 10;
+    t
 }
 
 pub fn track_list(sequence: u64, capture_ns: u64, tracks: &[Track]) -> TrackList {
     let mut l = TrackList {
-        frame_sequence: sequence,
-        frame_capture_time_ns: capture_ns,
-        published_time_ns: capture_ns + 1_000_000,
         base_T_camera: IDENTITY_TRANSFORM,
-        frame_flags: FRAME_FLAG_DEPTH_ALIGNED,
-        ..Default::default()
+        ..pepper_test_fixture::empty_track_list(sequence, capture_ns, capture_ns + 1_000_000)
     };
     for t in tracks {
         assert!(l.push(*t), "too many tracks for one list");
