@@ -247,11 +247,7 @@ fn exchange(
     let publisher = FramePublisher::new(&node, ns, payload).expect("frame publisher");
     let detections = MessageSubscriber::<DetectionList>::new(&node, &pepper_shared_types::detections(ns))
         .expect("subscriber");
-    let mut stage = Spawned::new(
-        &bin_dir().join("pepper-inference"),
-        &["--config", cfg],
-        &repo_root(),
-    );
+    let mut stage = Spawned::stage("pepper-inference", Path::new(cfg));
     stage.wait_for("detector ready", GENEROUS, |l| l.contains("ready in"));
     let mut lists = std::collections::BTreeMap::new();
     let deadline = Instant::now() + GENEROUS;
@@ -354,14 +350,8 @@ fn the_process_detects_the_ground_truth_junctions_with_the_shipped_model() {
 fn expect_startup_failure(test: &str, cfg_extra: &str, must_contain: &[&str]) {
     let ns = unique_namespace(test);
     let cfg = write_config(test, &format!("[ipc]\nnamespace = \"{ns}\"\n{cfg_extra}"));
-    let cfg_s = cfg.display().to_string();
-    let mut stage = Spawned::new(
-        &bin_dir().join("pepper-inference"),
-        &["--config", &cfg_s],
-        &repo_root(),
-    );
-    let status = stage.wait_exit(GENEROUS);
-    stage.drain(Duration::from_secs(5));
+    let mut stage = Spawned::stage("pepper-inference", &cfg);
+    let status = stage.wait_end();
     let all = stage.seen.join("\n");
     assert_eq!(status.code(), Some(1), "{all}");
     for s in must_contain {

@@ -29,12 +29,7 @@ image_max_hz = 10.0
 fn start(test: &str, toml: &str) -> (Spawned, String) {
     let mut run = Spawned::pepper_run(&write_config(test, toml));
     let line = run.wait_for_text("the page address", "operator page on http://");
-    let addr = line
-        .split("http://")
-        .nth(1)
-        .and_then(|s| s.split('/').next())
-        .expect("address")
-        .to_string();
+    let addr = text_between(&line, "http://", '/').expect("address").to_string();
     run.wait_for_text("all healthy", "stages healthy");
     (run, addr)
 }

@@ -13,8 +13,8 @@ use pepper_shared_types::time::monotonic_ns;
 use pepper_shared_types::*;
 use pepper_sim::emulators::{EmulatorRig, HarvestPhysics, Junction};
 use pepper_test_fixture::{
-    fresh_temp_dir, junction, loopback_arm_toml, start_emulators, unique_namespace, write_config_in,
-    EmulatorSetup, Spawned, GENEROUS,
+    fresh_temp_dir, junction, loopback_arm_toml, start_emulators, text_between, unique_namespace,
+    write_config_in, EmulatorSetup, Spawned, GENEROUS,
 };
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
@@ -189,10 +189,7 @@ fn a_sigkilled_hwio_ends_the_pick_in_flight_as_aborted_without_waiting_for_the_t
     let killed = Instant::now();
     hwio.wait_exit(GENEROUS);
     // "[INFO ] pick request 0x...: track ..."
-    let id = line
-        .split("pick request ")
-        .nth(1)
-        .and_then(|r| r.split(':').next())
+    let id = text_between(&line, "pick request ", ':')
         .expect("request id")
         .to_string();
     // The result timeout is 600 s in this config: the client sees the dead server by itself

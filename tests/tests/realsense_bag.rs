@@ -7,7 +7,7 @@
 
 use pepper_shared_types::ipc::{create_named_node, FrameSubscriber};
 use pepper_shared_types::{DistortionModel, FrameView, FRAME_FLAG_DEPTH_ALIGNED};
-use pepper_test_fixture::{bin_dir, repo_root, unique_namespace, write_config, Spawned, GENEROUS};
+use pepper_test_fixture::{binary, repo_root, unique_namespace, write_config, Spawned, GENEROUS};
 use std::time::{Duration, Instant};
 
 const FIXTURE: &str = "tests/fixtures/sim-d435i.bag";
@@ -32,7 +32,7 @@ fn bag_config(test: &str, ns: &str, bag: &str) -> std::path::PathBuf {
 }
 
 fn run_capture_expect_failure(test: &str, toml_path: &std::path::Path) -> String {
-    let out = std::process::Command::new(bin_dir().join("pepper-capture"))
+    let out = std::process::Command::new(binary("pepper-capture"))
         .arg("--config")
         .arg(toml_path)
         .current_dir(repo_root())
@@ -60,8 +60,7 @@ fn fixture_bag_plays_through_capture_with_recorded_sizes_intrinsics_and_pixels()
     // Subscribe before capture starts so that no frame is missed.
     let node = create_named_node("bagtest").unwrap();
     let frames = FrameSubscriber::new(&node, &ns).unwrap();
-    let cfg_s = cfg.display().to_string();
-    let mut capture = Spawned::new(&bin_dir().join("pepper-capture"), &["--config", &cfg_s], &root);
+    let mut capture = Spawned::stage("pepper-capture", &cfg);
 
     let (w, h) = (
         expect["width"].as_u64().unwrap() as u32,
