@@ -1,7 +1,6 @@
 //! The command line every stage binary shares.
 
-use crate::{load, Config};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 /// Default configuration: everything simulated.
 pub const DEFAULT_CONFIG_PATH: &str = "config/sim.toml";
@@ -18,15 +17,9 @@ pub struct StageArgs {
 }
 
 impl StageArgs {
-    /// Loads the configuration or exits with status 2 and a message naming the file and key:
-    /// a stage with a bad configuration must not touch any device.
-    pub fn load_or_exit(&self, stage: &str) -> Config {
-        match load(&self.config) {
-            Ok(c) => c,
-            Err(e) => {
-                eprintln!("pepper-{stage}: {e}");
-                std::process::exit(2);
-            }
-        }
+    /// The configuration file and the trace file, as `pepper_shared_types::stage::run_stage`
+    /// takes them (it loads the configuration with [`crate::load`], exiting 2 when it is bad).
+    pub fn paths(&self) -> (&Path, Option<&Path>) {
+        (&self.config, self.trace.as_deref())
     }
 }

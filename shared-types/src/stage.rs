@@ -221,10 +221,130 @@ pub fn init_stage_logging() {
     crate::ipc::init_logging();
 }
 
+/// The start-up and exit contract of every `pepper-<stage>` binary, written once; a stage's
+/// `main` is one call to it.
+///
+/// In order: stage logging; the stage's command line (`Cli`, which flattens
+/// `pepper_config::StageArgs`; `paths` names its config and trace files, i.e.
+/// `|cli: &Cli| cli.stage.paths()`); the configuration; the Chrome trace of `--trace`; then `run`.
+/// The configuration loader is passed in (`pepper_config::load`) because shared-types sits
+/// below config in the crate graph.
+///
+/// Exit status, which the supervisor and the tests read:
+/// - `0`: clean stop (`run` returned `Ok`, e.g. after SIGTERM/SIGINT), or `--help`/`--version`;
+/// - `1`: runtime failure (`run` returned an error; it is logged with its whole chain);
+/// - `2`: bad usage (clap's message) or bad configuration (`pepper-<stage>: <file>: <key> ...`
+///   on stderr), before any device or IPC service is touched;
+/// - `101`: a panic, which is a bug (Rust's own status).
+pub fn run_stage<Cli, Config, LoadError>(
+    stage: &str,
+    paths: impl FnOnce(&Cli) -> (&std::path::Path, Option<&std::path::Path>),
+    load_config: impl FnOnce(&std::path::Path) -> Result<Config, LoadError>,
+    run: impl FnOnce(Cli, Config) -> anyhow::Result<()>,
+) -> !
+where
+    Cli: clap::Parser,
+    LoadError: std::fmt::Display,
+{
+    std::process::exit(stage_exit_status(
+        stage,
+        std::env::args_os(),
+        paths,
+        load_config,
+        run,
+    ))
+}
+
+/// [`run_stage`] up to the exit: the status it would exit with, for these arguments.
+pub fn stage_exit_status<Cli, Config, LoadError, I, T>(
+    stage: &str,
+    args: I,
+    paths: impl FnOnce(&Cli) -> (&std::path::Path, Option<&std::path::Path>),
+    load_config: impl FnOnce(&std::path::Path) -> Result<Config, LoadError>,
+    run: impl FnOnce(Cli, Config) -> anyhow::Result<()>,
+) -> i32
+where
+    Cli: clap::Parser,
+    LoadError: std::fmt::Display,
+    I: IntoIterator<Item = T>,
+    T: Into<std::ffi::OsString> + Clone,
+{
+    init_stage_logging();
+    let cli = match Cli::try_parse_from(args) {
+        Ok(cli) => cli,
+        Err(e) => {
+            // clap's own text and status: 0 for --help, 2 for a usage error.
+            let _ = e.print();
+            return e.exit_code();
+        }
+    };
+    let (config, trace) = paths(&cli);
+    let config = match load_config(config) {
+        Ok(c) => c,
+        Err(e) => {
+            // A stage with a bad configuration must not touch any device.
+            eprintln!("pepper-{stage}: {e}");
+            return 2;
+        }
+    };
+    let _trace = init_tracing(trace);
+    match run(cli, config) {
+        Ok(()) => 0,
+        Err(e) => {
+            log::error!("{e:#}");
+            1
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     #[test]
     fn resident_size_is_readable() {
         assert!(super::resident_bytes() > 0);
+    }
+
+    /// A stage command line as the stages write theirs (`StageArgs` lives in config).
+    #[derive(clap::Parser)]
+    struct Cli {
+        #[arg(long, default_value = "config/sim.toml")]
+        config: std::path::PathBuf,
+        #[arg(long)]
+        trace: Option<std::path::PathBuf>,
+    }
+
+    fn status(args: &[&str], load: Result<u32, &str>, run: anyhow::Result<()>) -> (i32, bool) {
+        let mut ran = false;
+        let code = super::stage_exit_status(
+            "test",
+            std::iter::once("pepper-test").chain(args.iter().copied()),
+            |cli: &Cli| (cli.config.as_path(), cli.trace.as_deref()),
+            |path| {
+                assert_eq!(path, std::path::Path::new("x.toml"));
+                load
+            },
+            |_, config| {
+                assert_eq!(config, 7);
+                ran = true;
+                run
+            },
+        );
+        (code, ran)
+    }
+
+    #[test]
+    fn exit_statuses_follow_the_contract() {
+        assert_eq!(status(&["--config", "x.toml"], Ok(7), Ok(())), (0, true));
+        assert_eq!(
+            status(&["--config", "x.toml"], Ok(7), Err(anyhow::anyhow!("link lost"))),
+            (1, true)
+        );
+        // A bad configuration stops the stage before its work starts.
+        assert_eq!(
+            status(&["--config", "x.toml"], Err("x.toml: unknown key"), Ok(())),
+            (2, false)
+        );
+        assert_eq!(status(&["--no-such-flag"], Ok(7), Ok(())), (2, false));
+        assert_eq!(status(&["--help"], Ok(7), Ok(())), (0, false));
     }
 }

@@ -6,7 +6,7 @@ use clap::Parser;
 use pepper_capture::{open_source, CaptureError};
 use pepper_config::StageArgs;
 use pepper_shared_types::ipc::{create_node, FramePublisher};
-use pepper_shared_types::stage::{init_stage_logging, StageRuntime};
+use pepper_shared_types::stage::{run_stage, StageRuntime};
 use pepper_shared_types::StageId;
 use std::time::Duration;
 
@@ -31,23 +31,15 @@ enum Command {
 }
 
 fn main() {
-    init_stage_logging();
-    let cli = Cli::parse();
-    let config = cli.stage.load_or_exit("capture");
-    if let Some(Command::Record { out, seconds }) = &cli.command {
-        std::process::exit(match record(&config, out, *seconds) {
-            Ok(()) => 0,
-            Err(e) => {
-                log::error!("{e:#}");
-                1
-            }
-        });
-    }
-    let _trace = pepper_shared_types::stage::init_tracing(cli.stage.trace.as_deref());
-    if let Err(e) = run(&config) {
-        log::error!("{e:#}");
-        std::process::exit(1);
-    }
+    run_stage(
+        "capture",
+        |cli: &Cli| cli.stage.paths(),
+        pepper_config::load,
+        |cli, config| match &cli.command {
+            Some(Command::Record { out, seconds }) => record(&config, out, *seconds),
+            None => run(&config),
+        },
+    )
 }
 
 #[cfg(feature = "realsense")]

@@ -5,7 +5,7 @@ use clap::Parser;
 use pepper_config::StageArgs;
 use pepper_hwio::service::{refusal, Event, Hwio, HwioSettings};
 use pepper_shared_types::ipc::{create_node, MessagePublisher, MessageSubscriber, RequestServer};
-use pepper_shared_types::stage::{init_stage_logging, StageRuntime};
+use pepper_shared_types::stage::{run_stage, StageRuntime};
 use pepper_shared_types::time::monotonic_ns;
 use pepper_shared_types::{
     ArmState, PickOutcome, PickRequest, PickResult, SafetyCommand, SafetyCommandKind, StageId,
@@ -20,14 +20,12 @@ struct Cli {
 }
 
 fn main() {
-    init_stage_logging();
-    let cli = Cli::parse();
-    let config = cli.stage.load_or_exit("hwio");
-    let _trace = pepper_shared_types::stage::init_tracing(cli.stage.trace.as_deref());
-    if let Err(e) = run(&config) {
-        log::error!("{e:#}");
-        std::process::exit(1);
-    }
+    run_stage(
+        "hwio",
+        |cli: &Cli| cli.stage.paths(),
+        pepper_config::load,
+        |_, config| run(&config),
+    )
 }
 
 fn run(config: &pepper_config::Config) -> anyhow::Result<()> {

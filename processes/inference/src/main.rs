@@ -6,7 +6,7 @@ use clap::Parser;
 use pepper_config::StageArgs;
 use pepper_inference::{list_for_frame, DetectError, Detector, FrameGaps};
 use pepper_shared_types::ipc::{create_node, FrameSubscriber, MessagePublisher};
-use pepper_shared_types::stage::{init_stage_logging, StageRuntime};
+use pepper_shared_types::stage::{run_stage, StageRuntime};
 use pepper_shared_types::time::monotonic_ns;
 use pepper_shared_types::{DetectionList, FrameView, StageId};
 use std::time::{Duration, Instant};
@@ -22,14 +22,12 @@ struct Cli {
 }
 
 fn main() {
-    init_stage_logging();
-    let cli = Cli::parse();
-    let config = cli.stage.load_or_exit("inference");
-    let _trace = pepper_shared_types::stage::init_tracing(cli.stage.trace.as_deref());
-    if let Err(e) = run(&config, cli.check) {
-        log::error!("{e:#}");
-        std::process::exit(1);
-    }
+    run_stage(
+        "inference",
+        |cli: &Cli| cli.stage.paths(),
+        pepper_config::load,
+        |cli, config| run(&config, cli.check),
+    )
 }
 
 fn run(config: &pepper_config::Config, check_only: bool) -> anyhow::Result<()> {

@@ -9,7 +9,7 @@ use pepper_planning::harvest_log::{outcome_name, HarvestLog, LogError};
 use pepper_planning::planner::PlannerSettings;
 use pepper_planning::session::PlanningSession;
 use pepper_shared_types::ipc::{create_node, MessageSubscriber, PendingRequest, RequestClient};
-use pepper_shared_types::stage::{init_stage_logging, StageRuntime, RESTARTS_ENV};
+use pepper_shared_types::stage::{run_stage, StageRuntime, RESTARTS_ENV};
 use pepper_shared_types::time::monotonic_ns;
 use pepper_shared_types::{ArmState, PickRequest, PickResult, StageId, TrackList};
 use std::time::Duration;
@@ -25,14 +25,12 @@ struct Cli {
 }
 
 fn main() {
-    init_stage_logging();
-    let cli = Cli::parse();
-    let config = cli.stage.load_or_exit("planning");
-    let _trace = pepper_shared_types::stage::init_tracing(cli.stage.trace.as_deref());
-    if let Err(e) = run(&config, cli.new_run) {
-        log::error!("{e:#}");
-        std::process::exit(1);
-    }
+    run_stage(
+        "planning",
+        |cli: &Cli| cli.stage.paths(),
+        pepper_config::load,
+        |cli, config| run(&config, cli.new_run),
+    )
 }
 
 /// The pick service over iceoryx2 request-response.

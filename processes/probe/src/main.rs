@@ -4,7 +4,7 @@ use clap::Parser;
 use pepper_config::{CameraBackend, StageArgs};
 use pepper_probe::FrameChecker;
 use pepper_shared_types::ipc::{create_node, FrameSubscriber};
-use pepper_shared_types::stage::{init_stage_logging, StageRuntime};
+use pepper_shared_types::stage::{run_stage, StageRuntime};
 use pepper_shared_types::time::monotonic_ns;
 use pepper_shared_types::{FrameView, StageId};
 use std::time::{Duration, Instant};
@@ -17,14 +17,12 @@ struct Cli {
 }
 
 fn main() {
-    init_stage_logging();
-    let cli = Cli::parse();
-    let config = cli.stage.load_or_exit("probe");
-    let _trace = pepper_shared_types::stage::init_tracing(cli.stage.trace.as_deref());
-    if let Err(e) = run(&config) {
-        log::error!("{e:#}");
-        std::process::exit(1);
-    }
+    run_stage(
+        "probe",
+        |cli: &Cli| cli.stage.paths(),
+        pepper_config::load,
+        |_, config| run(&config),
+    )
 }
 
 fn run(config: &pepper_config::Config) -> anyhow::Result<()> {

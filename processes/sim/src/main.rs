@@ -7,7 +7,7 @@ use anyhow::Context;
 use clap::Parser;
 use pepper_config::StageArgs;
 use pepper_shared_types::ipc::{create_node, MessagePublisher};
-use pepper_shared_types::stage::{init_stage_logging, StageRuntime};
+use pepper_shared_types::stage::{run_stage, StageRuntime};
 use pepper_shared_types::time::monotonic_ns;
 use pepper_shared_types::{services, SimWorldState, StageId};
 use pepper_sim::emulators::{
@@ -32,14 +32,12 @@ struct Cli {
 }
 
 fn main() {
-    init_stage_logging();
-    let cli = Cli::parse();
-    let config = cli.stage.load_or_exit("sim");
-    let _trace = pepper_shared_types::stage::init_tracing(cli.stage.trace.as_deref());
-    if let Err(e) = run(&config) {
-        log::error!("{e:#}");
-        std::process::exit(1);
-    }
+    run_stage(
+        "sim",
+        |cli: &Cli| cli.stage.paths(),
+        pepper_config::load,
+        |_, config| run(&config),
+    )
 }
 
 /// Where field events (harvests, pushes, damage) are logged: beside the frame ground truth.

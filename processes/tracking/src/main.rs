@@ -6,7 +6,7 @@ use pepper_config::StageArgs;
 use pepper_shared_types::ipc::{
     create_node, FrameSample, FrameSubscriber, MessagePublisher, MessageSubscriber, FRAME_MAX_BORROWED,
 };
-use pepper_shared_types::stage::{init_stage_logging, StageRuntime};
+use pepper_shared_types::stage::{run_stage, StageRuntime};
 use pepper_shared_types::time::monotonic_ns;
 use pepper_shared_types::{DetectionList, FrameView, StageId, TrackList};
 use pepper_tracking::stage::{depth_input, DepthRing, Outcome, StageError, TrackingStage};
@@ -25,14 +25,12 @@ struct Cli {
 }
 
 fn main() {
-    init_stage_logging();
-    let cli = Cli::parse();
-    let config = cli.stage.load_or_exit("tracking");
-    let _trace = pepper_shared_types::stage::init_tracing(cli.stage.trace.as_deref());
-    if let Err(e) = run(&config) {
-        log::error!("{e:#}");
-        std::process::exit(1);
-    }
+    run_stage(
+        "tracking",
+        |cli: &Cli| cli.stage.paths(),
+        pepper_config::load,
+        |_, config| run(&config),
+    )
 }
 
 /// The id epoch: the wall clock in seconds, so a restarted tracker (the supervisor backs off

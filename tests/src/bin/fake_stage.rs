@@ -6,8 +6,9 @@
 //! file named by `PEPPER_FAKE_PICK_FILE` exists, sends StopMotion on a SafeStop command and
 //! returns to idle on Resume. Not a stage of the real pipeline.
 
+use pepper_config::StageArgs;
 use pepper_shared_types::ipc::{create_node, MessagePublisher, MessageSubscriber};
-use pepper_shared_types::stage::{init_stage_logging, StageRuntime};
+use pepper_shared_types::stage::{run_stage, StageRuntime};
 use pepper_shared_types::time::monotonic_ns;
 use pepper_shared_types::{
     ArmState, PickPhase, SafetyCommand, SafetyCommandKind, StageId, ARM_FLAG_CONNECTED, ARM_FLAG_EFFECTOR_OK,
@@ -16,30 +17,29 @@ use pepper_shared_types::{
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
-fn main() {
-    init_stage_logging();
-    if let Err(e) = run() {
-        log::error!("{e:#}");
-        std::process::exit(1);
-    }
+#[derive(clap::Parser)]
+struct Cli {
+    #[command(flatten)]
+    stage: StageArgs,
 }
 
-fn run() -> anyhow::Result<()> {
+fn main() {
     let argv0 = std::env::args().next().unwrap_or_default();
     let name = PathBuf::from(&argv0)
         .file_name()
         .map(|n| n.to_string_lossy().trim_start_matches("pepper-").to_string())
         .unwrap_or_default();
+    run_stage(
+        &name,
+        |cli: &Cli| cli.stage.paths(),
+        pepper_config::load,
+        |_, config| run(&argv0, &name, &config),
+    )
+}
+
+fn run(argv0: &str, name: &str, config: &pepper_config::Config) -> anyhow::Result<()> {
     let stage =
-        StageId::from_name(&name).ok_or_else(|| anyhow::anyhow!("run me as pepper-<stage>, not {argv0}"))?;
-    let args: Vec<String> = std::env::args().collect();
-    let config_path = args
-        .iter()
-        .position(|a| a == "--config")
-        .and_then(|i| args.get(i + 1))
-        .ok_or_else(|| anyhow::anyhow!("--config PATH is required"))?;
-    let config =
-        pepper_config::load(std::path::Path::new(config_path)).map_err(|e| anyhow::anyhow!("{e}"))?;
+        StageId::from_name(name).ok_or_else(|| anyhow::anyhow!("run me as pepper-<stage>, not {argv0}"))?;
     let ns = &config.ipc.namespace;
     let node = create_node(stage)?;
     let period = Duration::from_millis(config.supervisor.heartbeat_period_ms);
