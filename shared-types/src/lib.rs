@@ -12,6 +12,7 @@ pub mod messages;
 pub mod reject;
 pub mod services;
 pub mod stage;
+pub mod stats;
 pub mod time;
 
 pub use frame::*;

@@ -472,11 +472,6 @@ fn a_controller_fault_shows_in_arm_state_and_refuses_picks() {
     );
 }
 
-fn percentile(sorted: &[f64], q: f64) -> f64 {
-    let i = ((sorted.len() as f64 - 1.0) * q).round() as usize;
-    sorted[i.min(sorted.len() - 1)]
-}
-
 #[test]
 fn a_safety_stop_mid_pick_stops_the_arm_at_once_and_resume_goes_home() {
     let mut h = start("stop");
@@ -594,7 +589,8 @@ fn a_safety_stop_mid_pick_stops_the_arm_at_once_and_resume_goes_home() {
     }
     let mut sorted = latencies_ms.clone();
     sorted.sort_by(f64::total_cmp);
-    let (p50, max) = (percentile(&sorted, 0.5), sorted[sorted.len() - 1]);
+    let p50 = pepper_shared_types::stats::percentile_sorted(&sorted, 50.0).unwrap_or(f64::NAN);
+    let max = sorted[sorted.len() - 1];
     eprintln!(
         "safety stop -> StopMotion at the controller over {} stops: p50 {p50:.1} ms, max {max:.1} ms ({latencies_ms:.1?})",
         sorted.len()

@@ -203,9 +203,8 @@ fn handoff_us(line: &str) -> Option<(f64, f64)> {
     Some((w.get(p50 + 1)?.parse().ok()?, w.get(p99 + 1)?.parse().ok()?))
 }
 
-fn median(v: &mut [f64]) -> f64 {
-    v.sort_by(f64::total_cmp);
-    v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
+fn median(v: &[f64]) -> f64 {
+    pepper_shared_types::stats::percentile(v, 50.0).unwrap_or(f64::NAN)
 }
 
 /// Figures for docs/operator.md, not a pass/fail test (`cargo test -p pepper-integration-tests
@@ -292,11 +291,11 @@ fn handoff_latency_with_and_without_a_viewer() {
         "FIGURES probe hand-off 1280x720: without viewer p50 median {:.0} us, p99 median {:.0} us ({} reports); \
          with viewer p50 median {:.0} us, p99 median {:.0} us ({} reports); {images} images served, \
          last encode {:.1} ms",
-        median(&mut off50),
-        median(&mut off99),
+        median(&off50),
+        median(&off99),
         off50.len(),
-        median(&mut on50),
-        median(&mut on99),
+        median(&on50),
+        median(&on99),
         on50.len(),
         state["operator"]["encode_ms_last"].as_f64().unwrap_or(f64::NAN)
     );

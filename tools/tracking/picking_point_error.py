@@ -25,8 +25,10 @@ for r in csv.DictReader(open(trf)):
     t=best[1]; p=np.array([float(r[k]) for k in ('smoothed_x_mm','smoothed_y_mm','smoothed_z_mm')])
     e=p-np.array(t['junction_camera_mm'])
     err.setdefault(t['occlusion_level'],[]).append(e)
+# Nearest rank (numpy's inverted_cdf), the definition of pepper_shared_types::stats.
+def pct(v,q): return float(np.percentile(v,q,method='inverted_cdf'))
 allv=[]
 for k,v in err.items():
     a=np.array(v); n=np.linalg.norm(a,axis=1); allv+=list(n)
-    print(k,len(a),"median |e| %.1f p95 %.1f  median dz %.1f  within (x<9.5,y<8,z<10) %.2f"%(np.median(n),np.percentile(n,95),np.median(a[:,2]),np.mean((abs(a[:,0])<9.5)&(abs(a[:,1])<8)&(abs(a[:,2])<10))))
-print("all median %.1f p95 %.1f"%(np.median(allv),np.percentile(allv,95)))
+    print(k,len(a),"median |e| %.1f p95 %.1f  median dz %.1f  within (x<9.5,y<8,z<10) %.2f"%(pct(n,50),pct(n,95),pct(a[:,2],50),np.mean((abs(a[:,0])<9.5)&(abs(a[:,1])<8)&(abs(a[:,2])<10))))
+print("all median %.1f p95 %.1f"%(pct(allv,50),pct(allv,95)))

@@ -6,6 +6,7 @@ frame, timed per step like the Rust bench. Run by bench.sh beside `cargo bench -
 """
 
 import argparse
+import math
 import os
 import statistics
 import time
@@ -49,8 +50,11 @@ def main() -> None:
         n = len(r.boxes)
 
     def q(v, p):
+        # Nearest rank, the definition of pepper_shared_types::stats (the Rust side of this
+        # comparison): the ceil(p * n)-th smallest, p in 0..1.
         v = sorted(v)
-        return v[round((len(v) - 1) * p)]
+        # (rounded first so that 0.9 * 40 is 36, not 36.000000000000004)
+        return v[min(max(math.ceil(round(len(v) * p, 9)), 1), len(v)) - 1]
 
     print(f"ultralytics predictor: {args.model} {imgsz[1]}x{imgsz[0]} input, {args.threads} threads, "
           f"{args.runs} runs, {n} detections (ort session threads: {model.predictor.model.session.get_session_options().intra_op_num_threads if hasattr(model.predictor.model, 'session') else '?'})")

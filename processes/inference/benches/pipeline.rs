@@ -16,10 +16,10 @@ fn arg(args: &[String], name: &str) -> Option<String> {
         .and_then(|i| args.get(i + 1).cloned())
 }
 
-fn pct(v: &mut [Duration], q: f64) -> f64 {
-    v.sort();
-    let i = ((v.len() as f64 - 1.0) * q).round() as usize;
-    v.get(i).map(|d| d.as_secs_f64() * 1e3).unwrap_or(f64::NAN)
+/// Nearest-rank percentile in ms, `p` in percent (`pepper_shared_types::stats`).
+fn pct(v: &[Duration], p: f64) -> f64 {
+    let ms: Vec<f64> = v.iter().map(|d| d.as_secs_f64() * 1e3).collect();
+    pepper_shared_types::stats::percentile(&ms, p).unwrap_or(f64::NAN)
 }
 
 fn main() -> anyhow::Result<()> {
@@ -61,15 +61,15 @@ fn main() -> anyhow::Result<()> {
         out.count
     );
     for (name, v) in [
-        ("preprocess", &mut pre),
-        ("inference", &mut net),
-        ("postprocess", &mut post),
-        ("total", &mut total),
+        ("preprocess", &pre),
+        ("inference", &net),
+        ("postprocess", &post),
+        ("total", &total),
     ] {
         println!(
             "  {name:<12} p50 {:7.2} ms  p90 {:7.2} ms",
-            pct(v, 0.5),
-            pct(v, 0.9)
+            pct(v, 50.0),
+            pct(v, 90.0)
         );
     }
     Ok(())

@@ -9,10 +9,12 @@ use pepper_sim::truth;
 use pepper_sim::World;
 use std::time::Instant;
 
-fn stats(mut ms: Vec<f64>) -> (f64, f64, f64) {
-    ms.sort_by(|a, b| a.total_cmp(b));
+/// Mean, p50 and p95 (nearest rank, `pepper_shared_types::stats`), ms.
+fn stats(ms: Vec<f64>) -> (f64, f64, f64) {
+    use pepper_shared_types::stats::percentile;
     let mean = ms.iter().sum::<f64>() / ms.len() as f64;
-    (mean, ms[ms.len() / 2], ms[ms.len() * 95 / 100])
+    let at = |p| percentile(&ms, p).unwrap_or(f64::NAN);
+    (mean, at(50.0), at(95.0))
 }
 
 /// CPU time of this thread, ms: on a loaded machine wall time includes waiting for a core,

@@ -12,6 +12,7 @@ use crate::synth3d::{Frame3d, Scene3d, Scene3dParams};
 use crate::tracker::{noise_matrices, Tracker};
 use anyhow::Context as _;
 use pepper_config::{TrackingConfig, TrackingPreset};
+use pepper_shared_types::stats::percentile_sorted;
 use rand::SeedableRng;
 use std::fmt::Write as _;
 use std::path::PathBuf;
@@ -192,7 +193,7 @@ fn point_stats(errors: &mut [f64], jumps: &[f64]) -> PointStats {
     PointStats {
         samples: n as u64,
         mean_mm: errors.iter().sum::<f64>() / n as f64,
-        p95_mm: errors[((n as f64 * 0.95) as usize).min(n - 1)],
+        p95_mm: percentile_sorted(errors, 95.0).unwrap_or(0.0),
         max_mm: errors[n - 1],
         jitter_mm: if jumps.is_empty() {
             0.0
@@ -294,7 +295,7 @@ pub fn evaluate_3d(cfg: &TrackingConfig, seeds: u64, frames: u32) -> anyhow::Res
     rep.stable = point_stats(e3, &jumps[3]);
     to_stable.sort_by(f64::total_cmp);
     if !to_stable.is_empty() {
-        rep.to_stable_median_s = to_stable[to_stable.len() / 2];
+        rep.to_stable_median_s = percentile_sorted(&to_stable, 50.0).unwrap_or(0.0);
         rep.to_stable_max_s = to_stable[to_stable.len() - 1];
     }
     Ok(rep)

@@ -85,15 +85,9 @@ pub fn has_binary(stage: &str) -> bool {
     bin_dir().join(format!("pepper-{stage}")).is_file()
 }
 
-/// p50, p99, max in milliseconds.
+/// p50, p99, max in milliseconds (nearest rank, `pepper_shared_types::stats`); NaN without samples.
 pub fn percentiles_ms(samples: &[Duration]) -> (f64, f64, f64) {
-    if samples.is_empty() {
-        return (f64::NAN, f64::NAN, f64::NAN);
-    }
-    let mut v: Vec<f64> = samples.iter().map(|d| d.as_secs_f64() * 1e3).collect();
-    v.sort_by(f64::total_cmp);
-    let at = |q: f64| v[((q * (v.len() - 1) as f64).round() as usize).min(v.len() - 1)];
-    (at(0.5), at(0.99), v[v.len() - 1])
+    pepper_shared_types::stats::p50_p99_max_ms(samples).unwrap_or((f64::NAN, f64::NAN, f64::NAN))
 }
 
 pub fn path_str(p: &Path) -> String {
