@@ -28,6 +28,7 @@ pub struct ChaosReport {
     pub harvest_completed: Option<bool>,
 }
 
+/// Committed harvest-log records seen so far: (attempt id) -> (outcome, request id).
 #[derive(Default)]
 pub(super) struct LogSnapshot {
     committed: BTreeMap<i64, (String, u64)>,
