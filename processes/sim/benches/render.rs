@@ -19,10 +19,9 @@ fn mean(v: &[f64]) -> f64 {
     v.iter().sum::<f64>() / v.len().max(1) as f64
 }
 
+/// Median, nearest rank (`pepper_shared_types::stats`, the project's one percentile).
 fn p50(v: &[f64]) -> f64 {
-    let mut s = v.to_vec();
-    s.sort_by(|a, b| a.total_cmp(b));
-    s.get(s.len() / 2).copied().unwrap_or(0.0)
+    pepper_shared_types::stats::percentile(v, 50.0).unwrap_or(0.0)
 }
 
 fn cpu_ms() -> f64 {
