@@ -98,6 +98,8 @@ fn noisy_block(
 
 /// Round to the nearest mm (ties to even) and saturate to Z16: adding 2^23 leaves the integer
 /// in the low mantissa bits, which vectorises where a float-to-int conversion does not.
+// Not `clamp`: `max` first maps NaN to 0 (a hole), where `clamp` would keep the NaN.
+#[allow(clippy::manual_clamp)]
 #[inline(always)]
 fn round_to_u16(v: f32) -> u16 {
     (v.max(0.0).min(65535.0) + 8_388_608.0).to_bits() as u16
