@@ -71,25 +71,23 @@ impl PlanningConfig {
             key: "planning.hand_eye_path".into(),
             message,
         };
-        let text = std::fs::read_to_string(path).map_err(|e| {
+        // A device or a FIFO named here would block or never end: only a plain, small file.
+        let meta = std::fs::metadata(path).map_err(|e| {
             fail(format!(
                 "cannot read {}: {e} (write it with `pepper calibrate hand-eye --out`)",
                 path.display()
             ))
         })?;
-        let v: serde_json::Value =
-            serde_json::from_str(&text).map_err(|e| fail(format!("{} is not JSON: {e}", path.display())))?;
-        let m = v["tool_T_camera"]
-            .as_array()
-            .filter(|a| a.len() == 16)
-            .ok_or_else(|| fail(format!("{} has no 16-number `tool_T_camera`", path.display())))?;
-        let mut t = [0.0; 16];
-        for (dst, x) in t.iter_mut().zip(m) {
-            *dst = x
-                .as_f64()
-                .ok_or_else(|| fail(format!("{}: `tool_T_camera` holds a non-number", path.display())))?;
+        if !meta.is_file() || meta.len() > MAX_HAND_EYE_FILE_BYTES {
+            return Err(fail(format!(
+                "{} is not a calibration file (a regular file of at most {MAX_HAND_EYE_FILE_BYTES} bytes)",
+                path.display()
+            )));
         }
-        self.tool_T_camera = t;
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| fail(format!("cannot read {}: {e}", path.display())))?;
+        self.tool_T_camera =
+            parse_hand_eye(&text).map_err(|why| fail(format!("{}: {why}", path.display())))?;
         Ok(())
     }
 
@@ -146,6 +144,26 @@ impl PlanningConfig {
             60_000,
         );
     }
+}
+
+/// Largest hand-eye result file read (one is a few hundred bytes).
+pub const MAX_HAND_EYE_FILE_BYTES: u64 = 1 << 20;
+
+/// `tool_T_camera` from the JSON that `pepper calibrate hand-eye --out` writes (16 numbers,
+/// row-major); its ranges are checked with the rest of the configuration.
+pub fn parse_hand_eye(text: &str) -> Result<[f64; 16], String> {
+    let v: serde_json::Value = serde_json::from_str(text).map_err(|e| format!("not JSON: {e}"))?;
+    let m = v["tool_T_camera"]
+        .as_array()
+        .filter(|a| a.len() == 16)
+        .ok_or_else(|| "no 16-number `tool_T_camera`".to_string())?;
+    let mut t = [0.0; 16];
+    for (dst, x) in t.iter_mut().zip(m) {
+        *dst = x
+            .as_f64()
+            .ok_or_else(|| "`tool_T_camera` holds a non-number".to_string())?;
+    }
+    Ok(t)
 }
 
 #[cfg(test)]

@@ -96,7 +96,7 @@ fn code_error(method: &str, code: i32) -> Fr5Error {
 }
 
 /// Splits an answer into its error code and payload, mapping non-zero codes to errors.
-fn check_answer(method: &str, v: Value) -> Result<Vec<Value>, Fr5Error> {
+pub fn check_answer(method: &str, v: Value) -> Result<Vec<Value>, Fr5Error> {
     let bad = |what: String| Fr5Error::BadAnswer {
         method: method.into(),
         what,
@@ -121,7 +121,8 @@ fn check_answer(method: &str, v: Value) -> Result<Vec<Value>, Fr5Error> {
     }
 }
 
-fn six(method: &str, payload: &[Value]) -> Result<[f64; 6], Fr5Error> {
+/// The six finite numbers of a pose or joint answer's payload.
+pub fn six(method: &str, payload: &[Value]) -> Result<[f64; 6], Fr5Error> {
     if payload.len() < 6 {
         return Err(Fr5Error::BadAnswer {
             method: method.into(),
@@ -139,6 +140,35 @@ fn six(method: &str, payload: &[Value]) -> Result<[f64; 6], Fr5Error> {
             })?;
     }
     Ok(out)
+}
+
+/// `GetRobotErrorCode`'s payload: `(main, sub)`.
+pub fn error_code_payload(p: &[Value]) -> Result<(i32, i32), Fr5Error> {
+    match p {
+        [m, s, ..] => match (m.as_i32(), s.as_i32()) {
+            (Some(m), Some(s)) => Ok((m, s)),
+            _ => Err(Fr5Error::BadAnswer {
+                method: "GetRobotErrorCode".into(),
+                what: "main/sub are not ints".into(),
+            }),
+        },
+        _ => Err(Fr5Error::BadAnswer {
+            method: "GetRobotErrorCode".into(),
+            what: format!("{} values, expected 2", p.len()),
+        }),
+    }
+}
+
+/// `GetRobotMotionDone`'s payload: 1 when the motion has finished.
+pub fn motion_done_payload(p: &[Value]) -> Result<bool, Fr5Error> {
+    match p.first().and_then(Value::as_i32) {
+        Some(0) => Ok(false),
+        Some(1) => Ok(true),
+        _ => Err(Fr5Error::BadAnswer {
+            method: "GetRobotMotionDone".into(),
+            what: "expected [0, 0|1]".into(),
+        }),
+    }
 }
 
 fn finite(what: &str, v: &[f64]) -> Result<(), Fr5Error> {
@@ -431,31 +461,12 @@ impl Fr5 {
     /// `(main, sub)`; `(0, 0)` = no fault.
     pub fn get_robot_error_code(&mut self) -> Result<(i32, i32), Fr5Error> {
         let p = self.call("GetRobotErrorCode", &[], true)?;
-        match p.as_slice() {
-            [m, s, ..] => match (m.as_i32(), s.as_i32()) {
-                (Some(m), Some(s)) => Ok((m, s)),
-                _ => Err(Fr5Error::BadAnswer {
-                    method: "GetRobotErrorCode".into(),
-                    what: "main/sub are not ints".into(),
-                }),
-            },
-            _ => Err(Fr5Error::BadAnswer {
-                method: "GetRobotErrorCode".into(),
-                what: format!("{} values, expected 2", p.len()),
-            }),
-        }
+        error_code_payload(&p)
     }
 
     pub fn get_robot_motion_done(&mut self) -> Result<bool, Fr5Error> {
         let p = self.call("GetRobotMotionDone", &[], true)?;
-        match p.first().and_then(Value::as_i32) {
-            Some(0) => Ok(false),
-            Some(1) => Ok(true),
-            _ => Err(Fr5Error::BadAnswer {
-                method: "GetRobotMotionDone".into(),
-                what: "expected [0, 0|1]".into(),
-            }),
-        }
+        motion_done_payload(&p)
     }
 
     // ------------------------------------------------------------- state changes

@@ -262,8 +262,12 @@ fn find_subslice(h: &[u8], n: &[u8]) -> Option<usize> {
     h.windows(n.len()).position(|w| w == n)
 }
 
-/// Reads one response; returns the body and whether the connection may be kept.
-fn read_response<R: Read + ReadTimeout>(s: &mut R, deadline: Instant) -> Result<(Vec<u8>, bool), HttpError> {
+/// Reads one response; returns the body and whether the connection may be kept. Public so
+/// that the fuzz targets (docs/fuzzing.md) drive it from bytes.
+pub fn read_response<R: Read + ReadTimeout>(
+    s: &mut R,
+    deadline: Instant,
+) -> Result<(Vec<u8>, bool), HttpError> {
     let mut buf: Vec<u8> = Vec::with_capacity(1024);
     let mut chunk = [0u8; 4096];
     let header_end = loop {
@@ -396,8 +400,8 @@ impl ReadTimeout for TcpStream {
     }
 }
 
-#[cfg(test)]
-impl ReadTimeout for std::io::Cursor<Vec<u8>> {
+/// Bytes already in memory (tests and fuzzing): reads never block, so the deadline is moot.
+impl<B: AsRef<[u8]>> ReadTimeout for std::io::Cursor<B> {
     fn set_deadline(&mut self, _deadline: Instant) -> Result<(), HttpError> {
         Ok(())
     }
