@@ -132,18 +132,24 @@ impl Default for FrameHeader {
 
 impl FrameHeader {
     /// Bytes of the color plane.
+    /// Saturating, like the others: the header may not be validated yet, and u32 sides of a
+    /// hostile header overflow the product (found by fuzzing).
     pub fn color_bytes(&self) -> usize {
-        self.color_width as usize * self.color_height as usize * COLOR_BYTES_PER_PIXEL
+        (self.color_width as usize)
+            .saturating_mul(self.color_height as usize)
+            .saturating_mul(COLOR_BYTES_PER_PIXEL)
     }
 
     /// Bytes of the depth plane.
     pub fn depth_bytes(&self) -> usize {
-        self.depth_width as usize * self.depth_height as usize * DEPTH_BYTES_PER_PIXEL
+        (self.depth_width as usize)
+            .saturating_mul(self.depth_height as usize)
+            .saturating_mul(DEPTH_BYTES_PER_PIXEL)
     }
 
-    /// Total payload bytes the header promises.
+    /// Total payload bytes the header promises (`usize::MAX` when beyond any real payload).
     pub fn payload_bytes(&self) -> usize {
-        self.color_bytes() + self.depth_bytes()
+        self.color_bytes().saturating_add(self.depth_bytes())
     }
 
     pub fn has_flag(&self, flag: u32) -> bool {
@@ -367,6 +373,7 @@ mod tests {
             let payload = vec![0u8; len.min(64)];
             let _ = h.validate(len);
             let _ = FrameView::new(&h, &payload);
+            let _ = h.payload_bytes();
         }
     }
 }

@@ -108,14 +108,29 @@ pub fn copy_packed_rows(
     row_bytes: usize,
     rows: usize,
 ) -> bool {
-    if src_stride < row_bytes
-        || dst.len() < row_bytes * rows
-        || rows > 0 && src.len() < src_stride * (rows - 1) + row_bytes
-    {
+    // Checked: the sizes come from the device or the recording (found by fuzzing: an overflowing
+    // product panicked, and zero-byte rows reached `chunks_exact_mut(0)`).
+    let Some(packed) = row_bytes.checked_mul(rows) else {
+        return false;
+    };
+    let src_needed = match rows.checked_sub(1) {
+        None => 0,
+        Some(last) => match src_stride
+            .checked_mul(last)
+            .and_then(|b| b.checked_add(row_bytes))
+        {
+            Some(n) => n,
+            None => return false,
+        },
+    };
+    if src_stride < row_bytes || dst.len() < packed || src.len() < src_needed {
         return false;
     }
+    if packed == 0 {
+        return true;
+    }
     if src_stride == row_bytes {
-        dst[..row_bytes * rows].copy_from_slice(&src[..row_bytes * rows]);
+        dst[..packed].copy_from_slice(&src[..packed]);
     } else {
         for (r, out) in dst.chunks_exact_mut(row_bytes).take(rows).enumerate() {
             out.copy_from_slice(&src[r * src_stride..r * src_stride + row_bytes]);
@@ -179,5 +194,10 @@ mod tests {
         assert!(!copy_packed_rows(&src, 4, &mut small, 3, 2));
         assert!(!copy_packed_rows(&src[..6], 4, &mut dst, 3, 2));
         assert!(!copy_packed_rows(&src, 2, &mut dst, 3, 2));
+        // Sizes whose products overflow, and empty rows with a stride (fuzz regressions).
+        assert!(!copy_packed_rows(&src, usize::MAX, &mut dst, 3, 3));
+        assert!(!copy_packed_rows(&src, 1 << 40, &mut dst, 1 << 40, 1 << 30));
+        assert!(copy_packed_rows(&src, 5, &mut dst, 0, 2));
+        assert!(copy_packed_rows(&src, 5, &mut dst, 3, 0));
     }
 }

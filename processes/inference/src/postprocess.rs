@@ -97,7 +97,9 @@ impl Postprocessor {
                 }
             }
             // NaN scores fail this comparison and are dropped, like in torch.
-            if best > params.confidence_threshold {
+            // A negative size is not a box (a damaged model): kept, it would invert to
+            // min > max and every consumer would reject the whole list (found by fuzzing).
+            if best > params.confidence_threshold && w[i] >= 0.0 && h[i] >= 0.0 {
                 let (half_w, half_h) = (w[i] / 2.0, h[i] / 2.0);
                 let c = Candidate {
                     x_min: cx[i] - half_w,
@@ -262,6 +264,25 @@ mod tests {
         assert!(p.run(&t, l, P));
         assert_eq!(p.kept().len(), 1);
         assert_eq!(p.kept()[0].score, 0.7);
+    }
+
+    #[test]
+    fn negative_sizes_are_not_boxes_and_never_spoil_the_list() {
+        // Fuzz regression: one inverted box made DetectionList::validate reject every box.
+        let (t, l) = tensor(&[
+            (100.0, 100.0, -20.0, 10.0, &[0.9]),
+            (100.0, 100.0, 10.0, -0.5, &[0.9]),
+            (300.0, 100.0, 20.0, 10.0, &[0.8]),
+        ]);
+        let mut p = Postprocessor::default();
+        assert!(p.run(&t, l, P));
+        assert_eq!(p.kept().len(), 1);
+        assert_eq!(p.kept()[0].score, 0.8);
+        let lb = Letterbox::new(640, 640, 640, 640).expect("geometry");
+        let mut list = DetectionList::default();
+        p.fill(&lb, &mut list);
+        assert_eq!(list.validate(), Ok(()));
+        assert_eq!(list.count, 1);
     }
 
     #[test]
