@@ -1,0 +1,5 @@
+#![no_main]
+// The oracle lives in pepper-fuzz-checks, shared with the stable property tests.
+libfuzzer_sys::fuzz_target!(|data: &[u8]| {
+    (pepper_fuzz_checks::target("bag_rows").expect("known target").run)(data);
+});

@@ -1,0 +1,7 @@
+#![no_main]
+// The oracle lives in pepper-fuzz-checks, shared with the stable property tests.
+libfuzzer_sys::fuzz_target!(|data: &[u8]| {
+    (pepper_fuzz_checks::target("xmlrpc_response")
+        .expect("known target")
+        .run)(data);
+});
