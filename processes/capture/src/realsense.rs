@@ -10,7 +10,9 @@ use crate::recovery::{copy_packed_rows, Recovery, RecoveryAction, RecoveryPolicy
 use crate::{CaptureError, FrameMeta, FrameSource, StreamProfile};
 use pepper_config::{CameraBackend, CameraConfig};
 use pepper_shared_types::time::monotonic_ns;
-use pepper_shared_types::{DistortionModel, Intrinsics, FRAME_FLAG_DEPTH_ALIGNED, IDENTITY_TRANSFORM};
+use pepper_shared_types::{
+    DistortionModel, Intrinsics, FRAME_FLAG_DEPTH_ALIGNED, IDENTITY_TRANSFORM, MAX_IMAGE_SIDE_PX,
+};
 use realsense_rust::config::Config as RsConfig;
 use realsense_rust::context::Context;
 use realsense_rust::frame::{ColorFrame, DepthFrame, FrameEx};
@@ -218,9 +220,26 @@ impl RealsenseSource {
             .map_err(|e| device_err("color intrinsics", e))?;
         let d = k.distortion();
         let intrinsics = intrinsics_from_rs(k.fx(), k.fy(), k.ppx(), k.ppy(), d.model, d.coeffs)?;
+        // A damaged recording (or a confused device) can declare any size and intrinsics:
+        // refuse here what every consumer of the frames would reject anyway.
+        let (width, height) = (k.width(), k.height());
+        if width == 0
+            || height == 0
+            || width > MAX_IMAGE_SIDE_PX as usize
+            || height > MAX_IMAGE_SIDE_PX as usize
+        {
+            return Err(CaptureError::Device(format!(
+                "the color stream declares {width}x{height} pixels (supported: 1 to {MAX_IMAGE_SIDE_PX} per side)"
+            )));
+        }
+        intrinsics.validate(width as u32, height as u32).map_err(|why| {
+            CaptureError::Device(format!(
+                "the color stream declares unusable intrinsics ({why:?}): {intrinsics:?}"
+            ))
+        })?;
         self.profile = StreamProfile {
-            width: k.width() as u32,
-            height: k.height() as u32,
+            width: width as u32,
+            height: height as u32,
             fps: color.framerate().max(1) as u32,
             intrinsics,
             depth_scale_m: self.profile.depth_scale_m,
