@@ -9,6 +9,9 @@ export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-/var/tmp/pepper-harvester-target}"
 export CARGO_TERM_COLOR="${CARGO_TERM_COLOR:-never}"
 
 bash scripts/setup.sh
+# setup.sh installed everything every test needs: from here a test that cannot run fails
+# instead of skipping (pepper-test-prereq), on CI and on a workstation alike.
+export PEPPER_REQUIRE_ALL=1
 # The RealSense backend is built and tested too (bag playback; no camera needed). Its
 # librealsense comes from PyPI's pyrealsense2 wheel unless the system has one.
 if ! pkg-config --exists realsense2 2>/dev/null; then

@@ -48,19 +48,20 @@ fn assert_arm_stopped_when_needed(v: &serde_json::Value, timed: bool) {
 
 #[test]
 fn chaos_kills_and_a_hang_are_recovered_with_the_arm_stopped() {
+    // The stages in pipeline order (inference needs a model file: left out here).
+    let stages = ["capture", "tracking", "planning", "hwio", "probe"];
+    if !stages_built(
+        "chaos_kills_and_a_hang_are_recovered_with_the_arm_stopped",
+        &stages,
+    ) {
+        return;
+    }
     let defaults = pepper_config::Config::default();
     let ctl = Controller::start_with(Fr5EmulatorConfig {
         initial_pose: defaults.arm.initial_pose,
         ..Default::default()
     });
     let board = Stm32Emulator::start(Stm32EmulatorConfig::default(), None).expect("STM32 emulator");
-    // Stages whose binaries this build has, in pipeline order (inference needs a model file:
-    // left out here).
-    let stages: Vec<&str> = ["capture", "tracking", "planning", "hwio", "probe"]
-        .into_iter()
-        .filter(|s| has_binary(s))
-        .collect();
-    assert!(stages.contains(&"capture") && stages.contains(&"probe"));
     let ns = unique_namespace("chaos");
     let dir = write_config("chaos", "").with_file_name("");
     let log_path = dir.join("harvest.sqlite");
@@ -132,8 +133,10 @@ resume_settle_ms = 300
 /// the hardware disappears and comes back, and every stage recovers.
 #[test]
 fn chaos_with_the_simulated_world_in_the_graph() {
-    if !has_binary("sim") || !has_binary("hwio") || !has_binary("planning") {
-        eprintln!("pepper-sim / pepper-hwio / pepper-planning not built: skipped");
+    if !stages_built(
+        "chaos_with_the_simulated_world_in_the_graph",
+        &["sim", "hwio", "planning"],
+    ) {
         return;
     }
     let (rpc, state) = (free_port(), free_port());

@@ -1,7 +1,7 @@
 //! Nobody but the service's user may read or publish on the pipeline's services: a process of a
 //! second user must not be able to open the frame service, publish a fake frame, or read it.
 //! iceoryx2 creates its shared memory owner-only unless its `dev_permissions` feature is on
-//! (it is off in this workspace). Needs root to switch user; skipped loudly otherwise.
+//! (it is off in this workspace). Needs root to switch user: fails under CI without it, skips loudly otherwise.
 
 use nix::sys::signal::Signal;
 use pepper_integration_tests::*;
@@ -14,8 +14,16 @@ const NOBODY: u32 = 65534;
 
 #[test]
 fn second_user_cannot_open_or_publish_on_pipeline_services() {
-    if !nix::unistd::geteuid().is_root() {
-        eprintln!("SKIPPED: switching to a second user needs root (CI runs as root)");
+    let root = if nix::unistd::geteuid().is_root() {
+        Ok(())
+    } else {
+        Err("switching to a second user needs root".to_string())
+    };
+    if !pepper_test_prereq::require(
+        "second_user_cannot_open_or_publish_on_pipeline_services",
+        root,
+        "run the tests as root, as CI does",
+    ) {
         return;
     }
     let ns = unique_namespace("perm");

@@ -194,8 +194,10 @@ fn real_hwio_stops_the_arm_and_the_supervisor_stops_it_when_hwio_dies() {
     use pepper_shared_types::{ArmState, PickOutcome, PickPhase, PickRequest, PickResult, FORMAT_VERSION};
     use pepper_sim::emulators::{Fr5EmulatorConfig, Stm32Emulator, Stm32EmulatorConfig};
 
-    if !has_binary("hwio") || !has_binary("planning") {
-        eprintln!("pepper-hwio / pepper-planning not built: skipped");
+    if !stages_built(
+        "real_hwio_stops_the_arm_and_the_supervisor_stops_it_when_hwio_dies",
+        &["hwio", "planning"],
+    ) {
         return;
     }
     let defaults = pepper_config::Config::default();
@@ -376,8 +378,10 @@ fn restart_limit_escalates_to_a_safe_stop_and_ends_the_run() {
 #[test]
 fn hardware_that_disappears_and_returns_is_survived() {
     use pepper_sim::emulators::{Fr5EmulatorConfig, Stm32Emulator, Stm32EmulatorConfig};
-    if !has_binary("hwio") || !has_binary("planning") {
-        eprintln!("pepper-hwio / pepper-planning not built: skipped");
+    if !stages_built(
+        "hardware_that_disappears_and_returns_is_survived",
+        &["hwio", "planning"],
+    ) {
         return;
     }
     let defaults = pepper_config::Config::default();

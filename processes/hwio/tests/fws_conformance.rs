@@ -1,10 +1,10 @@
 //! Conformance of the FR5 driver against a third-party fake of the controller:
 //! `fws.testing.FakeController` from PyPI `fairino-fws` (firmware v3.8.5.1 quirks), run by
 //! tools/fake-fr5/serve.py from the project-local venv `.local/venv`
-//! (create it with `scripts/setup-python.sh`).
+//! (created by `scripts/setup.sh`, through `scripts/setup-python.sh`).
 //!
-//! Without the venv these tests SKIP with a message, unless PEPPER_REQUIRE_FWS=1 (CI), which
-//! turns a missing venv into a failure.
+//! Without the venv these tests fail under CI=true and skip with a loud banner otherwise
+//! (pepper-test-prereq decides).
 
 use pepper_hwio::fr5::{Fr5, Fr5Error, Fr5Settings, IkKind, MoveL};
 use pepper_hwio::rpc::RpcError;
@@ -26,18 +26,8 @@ struct Fake {
 impl Fake {
     fn start() -> Option<Fake> {
         let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..");
-        let python = root.join(".local/venv/bin/python");
-        if !python.exists() {
-            let msg = format!(
-                "fws conformance: {} not found; run scripts/setup-python.sh to create it",
-                python.display()
-            );
-            if std::env::var("PEPPER_REQUIRE_FWS").is_ok_and(|v| v == "1") {
-                panic!("{msg} (PEPPER_REQUIRE_FWS=1)");
-            }
-            eprintln!("\n*** SKIPPED: {msg} ***\n");
-            return None;
-        }
+        // Fails under CI=true, skips loudly otherwise (pepper-test-prereq).
+        let python = pepper_test_prereq::venv_python("fws conformance", &["fws.testing.fake_controller"])?;
         let mut child = Command::new(python)
             .arg(root.join("tools/fake-fr5/serve.py"))
             .stdin(Stdio::piped())

@@ -81,8 +81,16 @@ pub fn bin_dir_with_fakes(test: &str, fakes: &[&str]) -> PathBuf {
     dir
 }
 
-pub fn has_binary(stage: &str) -> bool {
-    bin_dir().join(format!("pepper-{stage}")).is_file()
+/// Whether the stage binaries a test spawns are built: a failure under CI, a loud skip
+/// otherwise (pepper-test-prereq).
+pub fn stages_built(test: &str, stages: &[&str]) -> bool {
+    let names: Vec<String> = stages.iter().map(|s| format!("pepper-{s}")).collect();
+    let names: Vec<&str> = names.iter().map(String::as_str).collect();
+    pepper_test_prereq::require(
+        test,
+        pepper_test_prereq::check_binaries(&bin_dir(), &names),
+        "cargo build --workspace --bins",
+    )
 }
 
 /// p50, p99, max in milliseconds.
