@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Installs what the harvester needs beyond the Rust toolchain, idempotently, into the project:
 #   .local/onnxruntime/   ONNX Runtime 1.31.1 (from the PyPI wheel; ort loads it at run time)
-#   .local/venv/          Python tools for tests and evaluation (never on the runtime path)
+#   .local/venv/          Python tools the tests run: tools/requirements-ci.txt (py-motmetrics)
+#                         and fairino-fws (scripts/setup-python.sh); never on the runtime path
 # Only PyPI and Debian's apt are used; nothing is downloaded from anywhere else.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -51,22 +52,35 @@ PY
 fi
 say "ONNX Runtime: $ORT_LIB"
 
-# --- Python tools (py-motmetrics, fairino-fws' fake controller) ------------------------------
+# --- Python tools for the tests (py-motmetrics, fairino-fws' fake controller) ---------------
+# Every test that needs them fails under CI=true when they are missing (pepper-test-prereq), so
+# this step is not optional: without python3-venv it installs it, and a failed pip install stops
+# the set-up with its error.
 REQ="$ROOT/tools/requirements-ci.txt"
 VENV="$LOCAL/venv"
-if [ -f "$REQ" ]; then
-  if [ ! -x "$VENV/bin/python" ]; then
-    say "creating $VENV"
-    python3 -m venv "$VENV" 2>/dev/null || { apt-get install -y -qq python3-venv && python3 -m venv "$VENV"; }
-  fi
-  stamp="$VENV/.requirements.sha"
-  want=$(sha256sum "$REQ" | cut -d' ' -f1)
-  if [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; then
-    say "installing Python tools from $REQ"
-    "$VENV/bin/python" -m pip install -q --disable-pip-version-check -r "$REQ"
-    echo "$want" > "$stamp"
-  fi
+[ -f "$REQ" ] || { say "missing $REQ"; exit 1; }
+if [ ! -x "$VENV/bin/python" ]; then
+  say "creating $VENV"
+  rm -rf "$VENV"
+  python3 -m venv "$VENV" 2>/dev/null || {
+    say "installing Debian's python3-venv (needs root)"
+    apt-get update -qq && apt-get install -y -qq python3-venv
+    rm -rf "$VENV"
+    python3 -m venv "$VENV"
+  }
 fi
+stamp="$VENV/.requirements.sha"
+want=$(sha256sum "$REQ" | cut -d' ' -f1)
+if [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; then
+  say "installing the test tools from $REQ (py-motmetrics and its pinned dependencies)"
+  "$VENV/bin/python" -m pip install -q --disable-pip-version-check --only-binary=:all: -r "$REQ"
+  echo "$want" > "$stamp"
+fi
+"$VENV/bin/python" -c 'import motmetrics' || { say "motmetrics does not import in $VENV"; exit 1; }
+# fairino-fws' FakeController for processes/hwio/tests/fws_conformance.rs (pinned, --no-deps).
+bash "$ROOT/scripts/setup-python.sh" >&2
+say "Python test tools: $VENV (motmetrics, fairino-fws)"
+
 # --- Optional: the detector training tools (ultralytics, torch) --------------------------------
 # Only with PEPPER_SETUP_TRAINING=1: CI never trains (it uses the committed ONNX model), and torch
 # from PyPI is a ~3.2 GB download. Used by tools/train-detector/train.py and bench.sh.
