@@ -12,6 +12,7 @@
 //! let Some(python) = pepper_test_prereq::venv_python("my test", &["motmetrics"]) else { return };
 //! ```
 
+use std::io::Write as _;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
@@ -35,7 +36,12 @@ pub fn require(test: &str, check: Result<(), String>, setup: &str) -> bool {
     if strict() {
         panic!("{msg} (CI=true: a test that cannot run fails)");
     }
-    eprintln!("\n**************** SKIPPED ****************\n{msg}\n(with CI=true this is a failure)\n*****************************************\n");
+    // Straight to the process's stderr: libtest captures `eprintln!` of passing tests, and a
+    // skip must be seen.
+    let _ = writeln!(
+        std::io::stderr(),
+        "\n**************** SKIPPED ****************\n{msg}\n(with CI=true this is a failure)\n*****************************************\n"
+    );
     false
 }
 
@@ -138,6 +144,7 @@ mod tests {
                 "the set-up step is named: {text}"
             );
             if expect_ok {
+                // Seen without --nocapture: libtest does not swallow the banner.
                 assert!(text.contains("SKIPPED"), "{text}");
             }
         }
