@@ -14,7 +14,7 @@ pub fn bag_rows(data: &[u8]) {
     let size = |inp: &mut Input, small: u8| -> usize {
         let s = inp.u8();
         if s & 0x80 != 0 {
-            inp.u32() as usize * (usize::from(s & 0x7F) + 1) << (s as usize % 40)
+            (inp.u32() as usize * (usize::from(s & 0x7F) + 1)) << (s as usize % 40)
         } else {
             usize::from(s % small)
         }

@@ -28,7 +28,7 @@ fn value_type(inp: &mut Input) -> ValueType {
             }
         })
         .collect();
-    let ty = if kind % 5 == 0 {
+    let ty = if kind.is_multiple_of(5) {
         TensorElementType::Uint8
     } else {
         TensorElementType::Float32
@@ -38,7 +38,7 @@ fn value_type(inp: &mut Input) -> ValueType {
         shape: Shape::new(dims.iter().copied()),
         dimension_symbols: SymbolicDimensions::empty(dims.len()),
     };
-    if kind % 7 == 0 {
+    if kind.is_multiple_of(7) {
         ValueType::Sequence(Box::new(tensor))
     } else {
         tensor
@@ -58,7 +58,7 @@ pub fn model_signature(data: &[u8]) {
         .collect();
     match validate_signature(&inputs, &outputs) {
         Ok((w, h, layout)) => {
-            assert!(w > 0 && h > 0 && w % 32 == 0 && h % 32 == 0 && w <= 4096 && h <= 4096);
+            assert!(w > 0 && h > 0 && w.is_multiple_of(32) && h.is_multiple_of(32) && w <= 4096 && h <= 4096);
             assert!(layout.classes >= 1);
             assert_eq!(layout.anchors, yolov8_anchors(w, h));
             let _ = layout.len();
