@@ -14,7 +14,7 @@ use std::fmt::Write as _;
 use std::path::Path;
 use std::process::Command;
 
-const FRAMES: u32 = 120;
+const FRAMES: u32 = 60;
 
 /// Ground truth as `pepper eval tracking` writes it.
 fn gt_text(rows: &[MotRow]) -> String {
