@@ -53,7 +53,7 @@ fi
 say "ONNX Runtime: $ORT_LIB"
 
 # --- Python tools for the tests (py-motmetrics, fairino-fws' fake controller) ---------------
-# Every test that needs them fails under CI=true when they are missing (pepper-test-prereq), so
+# Every test that needs them fails under CI=true when they are missing (pepper_test_fixture::prereq), so
 # this step is not optional: without python3-venv it installs it, and a failed pip install stops
 # the set-up with its error.
 REQ="$ROOT/tools/requirements-ci.txt"

@@ -19,11 +19,11 @@ fn damaged_models_are_refused_or_load_as_valid_detectors() {
     let env = std::env::var("ORT_DYLIB_PATH").ok();
     let lib = runtime::locate(None, &bases, env.as_deref());
     let found = lib.as_ref().map(|_| ()).map_err(|e| e.to_string());
-    if !pepper_test_prereq::require("damaged model files", found, "bash scripts/setup.sh") {
+    if !pepper_test_fixture::prereq::require("damaged model files", found, "bash scripts/setup.sh") {
         return;
     }
     let rt = runtime::load(&lib.expect("checked above")).expect("ONNX Runtime loads");
-    let model = pepper_test_prereq::repo_root().join("models/stem-yolov8n.onnx");
+    let model = pepper_test_fixture::repo_root().join("models/stem-yolov8n.onnx");
     let bytes = std::fs::read(&model).unwrap_or_else(|e| panic!("{}: {e}", model.display()));
     let cases = std::env::var("PEPPER_FUZZ_CASES")
         .ok()

@@ -4,12 +4,13 @@
 //! (created by `scripts/setup.sh`, through `scripts/setup-python.sh`).
 //!
 //! Without the venv these tests fail under CI=true and skip with a loud banner otherwise
-//! (pepper-test-prereq decides).
+//! (pepper_test_fixture::prereq decides).
 
-use pepper_hwio::fr5::{Fr5, Fr5Error, Fr5Settings, IkKind, MoveL};
+use pepper_hwio::fr5::{Fr5, Fr5Error, IkKind, MoveL};
 use pepper_hwio::rpc::RpcError;
 use pepper_hwio::state_stream::StateStream;
 use pepper_hwio::xmlrpc::Value;
+use pepper_test_fixture::drivers::connect_fr5;
 use std::io::{BufRead, BufReader, Write};
 use std::path::PathBuf;
 use std::process::{Child, ChildStdin, ChildStdout, Command, Stdio};
@@ -26,8 +27,8 @@ struct Fake {
 impl Fake {
     fn start() -> Option<Fake> {
         let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..");
-        // Fails under CI=true, skips loudly otherwise (pepper-test-prereq).
-        let python = pepper_test_prereq::venv_python("fws conformance", &["fws.testing.fake_controller"])?;
+        // Fails under CI=true, skips loudly otherwise.
+        let python = pepper_test_fixture::prereq::venv_python("fws conformance", &["fws.testing.fake_controller"])?;
         let mut child = Command::new(python)
             .arg(root.join("tools/fake-fr5/serve.py"))
             .stdin(Stdio::piped())
@@ -72,14 +73,8 @@ impl Fake {
     }
 
     fn driver(&self) -> Fr5 {
-        Fr5::new(&Fr5Settings {
-            host: "127.0.0.1".into(),
-            rpc_port: self.rpc_port,
-            state_port: self.stream_port,
-            call_timeout: Duration::from_secs(5),
-            // The fake pushes 10 frames/s.
-            stream_stale: Duration::from_millis(1500),
-        })
+        // The fake pushes 10 frames/s: 1.5 s without one is stale.
+        connect_fr5(self.rpc_port, self.stream_port)
     }
 }
 
