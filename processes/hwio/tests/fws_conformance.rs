@@ -28,7 +28,8 @@ impl Fake {
     fn start() -> Option<Fake> {
         let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..");
         // Fails under CI=true, skips loudly otherwise.
-        let python = pepper_test_fixture::prereq::venv_python("fws conformance", &["fws.testing.fake_controller"])?;
+        let python =
+            pepper_test_fixture::prereq::venv_python("fws conformance", &["fws.testing.fake_controller"])?;
         let mut child = Command::new(python)
             .arg(root.join("tools/fake-fr5/serve.py"))
             .stdin(Stdio::piped())

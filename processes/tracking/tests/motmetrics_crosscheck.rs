@@ -31,7 +31,8 @@ fn gt_text(rows: &[MotRow]) -> String {
 
 #[test]
 fn py_motmetrics_agrees_with_our_scorer_on_every_scenario_and_method() {
-    let Some(python) = pepper_test_fixture::prereq::venv_python("motmetrics cross-check", &["motmetrics"]) else {
+    let Some(python) = pepper_test_fixture::prereq::venv_python("motmetrics cross-check", &["motmetrics"])
+    else {
         return;
     };
     let root = pepper_test_fixture::repo_root();
