@@ -7,9 +7,13 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 secs="${1:-60}"
 shift || true
-export CARGO_TARGET_DIR="${PEPPER_FUZZ_TARGET_DIR:-/var/tmp/pepper-fuzz-target}"
+# The instrumented nightly build is kept apart from the stable one (it rebuilds every
+# dependency with sanitizer coverage: over an hour on a loaded 2-core machine).
+fuzz_target_dir="${PEPPER_FUZZ_TARGET_DIR:-/var/tmp/pepper-fuzz-target}"
 command -v cargo-fuzz >/dev/null || { echo "fuzz: cargo-fuzz not found (cargo install cargo-fuzz)" >&2; exit 1; }
+# The seeds come from the stable build (the same seeds the property tests mutate).
 cargo run -q -p pepper-fuzz-checks --example write_seeds -- fuzz/corpus >/dev/null
+export CARGO_TARGET_DIR="$fuzz_target_dir"
 targets=("$@")
 [ ${#targets[@]} -gt 0 ] || mapfile -t targets < <(cd fuzz && cargo +nightly fuzz list)
 mkdir -p fuzz/logs
