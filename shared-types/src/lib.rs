@@ -7,6 +7,7 @@
 //! panic a stage.
 
 pub mod frame;
+pub mod frame_pipe;
 pub mod ipc;
 pub mod messages;
 pub mod reject;

@@ -3,6 +3,7 @@
 
 pub mod chaos;
 pub mod child;
+pub mod detect;
 pub mod eval_harvest;
 pub mod observe;
 pub mod operator;

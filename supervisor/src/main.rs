@@ -46,6 +46,9 @@ enum Command {
     Effector(pepper_hwio::cli::EffectorArgs),
     /// Arm bring-up: status, home, stop, reset, move X Y Z [RX RY RZ].
     Arm(pepper_hwio::cli::ArmArgs),
+    /// Detect junctions offline in a folder of images or a .bag, like `yolo predict`: YOLO label
+    /// files with confidences, a JSON summary, annotated images on request.
+    Detect(pepper_supervisor::detect::DetectArgs),
     /// Track MOTChallenge detections offline (image plane), writing MOTChallenge results.
     Track(pepper_tracking::TrackArgs),
     /// The paper's experiments, regenerated as a report.
@@ -199,6 +202,19 @@ fn main() -> ExitCode {
             command: CalibrateCommand::Collect(args),
         } => tool(pepper_planning::hand_eye_collect::run_collect(&args).map(|_| ())),
         Command::Track(args) => tool(pepper_tracking::run_track(&args)),
+        Command::Detect(args) => match pepper_supervisor::detect::run_detect(&args) {
+            Ok(outcome) => {
+                if pepper_supervisor::detect::report(&args.out, &outcome) {
+                    ExitCode::SUCCESS
+                } else {
+                    ExitCode::FAILURE
+                }
+            }
+            Err(e) => {
+                eprintln!("pepper detect: {e:#}");
+                ExitCode::from(2)
+            }
+        },
         Command::Eval {
             command: EvalCommand::Tracking(args),
         } => tool(pepper_tracking::run_eval_tracking(&args)),

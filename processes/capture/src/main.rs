@@ -28,6 +28,13 @@ enum Command {
         #[arg(long, default_value_t = 10.0)]
         seconds: f64,
     },
+    /// Write the configured source's color frames to stdout as a frame stream
+    /// (`pepper_shared_types::frame_pipe`) until it ends: `pepper detect --bag` reads them.
+    Frames {
+        /// Stop after this many frames (0: until the source ends).
+        #[arg(long, default_value_t = 0)]
+        max_frames: u64,
+    },
 }
 
 fn main() {
@@ -36,6 +43,15 @@ fn main() {
     let config = cli.stage.load_or_exit("capture");
     if let Some(Command::Record { out, seconds }) = &cli.command {
         std::process::exit(match record(&config, out, *seconds) {
+            Ok(()) => 0,
+            Err(e) => {
+                log::error!("{e:#}");
+                1
+            }
+        });
+    }
+    if let Some(Command::Frames { max_frames }) = &cli.command {
+        std::process::exit(match frames_to_stdout(&config, *max_frames) {
             Ok(()) => 0,
             Err(e) => {
                 log::error!("{e:#}");
@@ -65,6 +81,45 @@ fn record(_config: &pepper_config::Config, _out: &std::path::Path, _seconds: f64
         "recording needs the `realsense` cargo feature (scripts/setup-realsense.sh, then cargo build \
          --features pepper-capture/realsense)"
     )
+}
+
+/// The source's color frames on stdout, for offline tools; no IPC, no heartbeats.
+fn frames_to_stdout(config: &pepper_config::Config, max_frames: u64) -> anyhow::Result<()> {
+    use std::io::Write;
+    let mut source = open_source(config).context("opening the camera backend")?;
+    let profile = source.profile();
+    let mut color = vec![0u8; profile.color_bytes()];
+    let mut depth = vec![0u8; profile.depth_bytes()];
+    let stdout = std::io::stdout();
+    let mut out = std::io::BufWriter::new(stdout.lock());
+    let (mut written, mut timeouts) = (0u64, 0u32);
+    while max_frames == 0 || written < max_frames {
+        match source.next_frame(&mut color, &mut depth) {
+            Ok(meta) => {
+                timeouts = 0;
+                pepper_shared_types::frame_pipe::write_frame(
+                    &mut out,
+                    written,
+                    meta.device_time_ns,
+                    profile.width,
+                    profile.height,
+                    &color,
+                )
+                .context("writing to stdout")?;
+                written += 1;
+            }
+            Err(CaptureError::EndOfStream) => break,
+            // A live camera may recover; a source that keeps timing out is given up on.
+            Err(CaptureError::Timeout(why)) if timeouts < 5 => {
+                timeouts += 1;
+                log::warn!("frame timeout: {why}");
+            }
+            Err(e) => return Err(e.into()),
+        }
+    }
+    out.flush().context("writing to stdout")?;
+    log::info!("{written} frames written");
+    Ok(())
 }
 
 fn run(config: &pepper_config::Config) -> anyhow::Result<()> {

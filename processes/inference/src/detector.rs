@@ -410,7 +410,8 @@ impl Detector {
         )
     }
 
-    /// Detects junctions in a packed RGB8 image.
+    /// Detects junctions in a packed RGB8 image; fills `out` with the most confident
+    /// [`pepper_shared_types::MAX_DETECTIONS`] (the caller sets the header fields).
     pub fn detect_rgb(
         &mut self,
         rgb8: &[u8],
@@ -418,6 +419,37 @@ impl Detector {
         height: u32,
         out: &mut DetectionList,
     ) -> Result<StepTimes, DetectError> {
+        let mut times = self.run_network(rgb8, width, height)?;
+        let t = Instant::now();
+        if let Some(lb) = self.letterbox.as_ref() {
+            self.post.fill(lb, out);
+        }
+        times.postprocess += t.elapsed();
+        Ok(times)
+    }
+
+    /// Every detection of a packed RGB8 image in image pixels, most confident first, up to
+    /// ultralytics' `max_det` (300): the offline tools (`pepper detect`), which are not bound
+    /// by the IPC list's capacity. Same letterbox, network and decoding as [`Self::detect_rgb`].
+    pub fn detect_all(
+        &mut self,
+        rgb8: &[u8],
+        width: u32,
+        height: u32,
+    ) -> Result<(Vec<pepper_shared_types::Detection>, StepTimes), DetectError> {
+        let mut times = self.run_network(rgb8, width, height)?;
+        let t = Instant::now();
+        let found = match self.letterbox.as_ref() {
+            Some(lb) => self.post.frame_detections(lb).collect(),
+            None => Vec::new(),
+        };
+        times.postprocess += t.elapsed();
+        Ok((found, times))
+    }
+
+    /// Letterbox, network and decoding of one image; the kept boxes stay in the postprocessor
+    /// (network-input pixels) with the letterbox that maps them back.
+    fn run_network(&mut self, rgb8: &[u8], width: u32, height: u32) -> Result<StepTimes, DetectError> {
         let t0 = Instant::now();
         let want = 3 * width as usize * height as usize;
         let size_err = DetectError::FrameSize {
@@ -467,9 +499,6 @@ impl Detector {
             });
         }
         drop(outputs);
-        if let Some(lb) = self.letterbox.as_ref() {
-            self.post.fill(lb, out);
-        }
         let t3 = Instant::now();
         Ok(StepTimes {
             preprocess: t1 - t0,

@@ -5,11 +5,15 @@
 //! the raw `[1, 4 + classes, anchors]` output is decoded with ultralytics' thresholds and NMS
 //! into frame-pixel [`pepper_shared_types::DetectionList`]s ([`postprocess`]). The pipeline
 //! matches ultralytics' own ONNX predictor (see the parity test) without Python at run time.
+//! [`offline`] runs the same detector on image folders and recordings (`pepper detect`), and
+//! [`score`] scores label files by ultralytics' validation method (AP50).
 
 pub mod detector;
 pub mod letterbox;
+pub mod offline;
 pub mod postprocess;
 pub mod runtime;
+pub mod score;
 pub mod stage;
 
 pub use detector::{

@@ -144,21 +144,25 @@ impl Postprocessor {
         &self.kept
     }
 
+    /// The kept boxes mapped into frame pixels, most confident first.
+    pub fn frame_detections<'a>(&'a self, letterbox: &'a Letterbox) -> impl Iterator<Item = Detection> + 'a {
+        self.kept.iter().map(move |c| Detection {
+            bbox: PixelBox {
+                x_min_px: letterbox.x_to_frame(c.x_min),
+                y_min_px: letterbox.y_to_frame(c.y_min),
+                x_max_px: letterbox.x_to_frame(c.x_max),
+                y_max_px: letterbox.y_to_frame(c.y_max),
+            },
+            confidence: c.score.clamp(0.0, 1.0),
+            class_id: c.class_id,
+        })
+    }
+
     /// Maps the kept boxes into frame pixels and writes the most confident
     /// [`MAX_DETECTIONS`] of them into `list` (which keeps its header fields).
     pub fn fill(&self, letterbox: &Letterbox, list: &mut DetectionList) {
         list.count = 0;
-        for c in self.kept.iter().take(MAX_DETECTIONS) {
-            let d = Detection {
-                bbox: PixelBox {
-                    x_min_px: letterbox.x_to_frame(c.x_min),
-                    y_min_px: letterbox.y_to_frame(c.y_min),
-                    x_max_px: letterbox.x_to_frame(c.x_max),
-                    y_max_px: letterbox.y_to_frame(c.y_max),
-                },
-                confidence: c.score.clamp(0.0, 1.0),
-                class_id: c.class_id,
-            };
+        for d in self.frame_detections(letterbox).take(MAX_DETECTIONS) {
             list.push(d);
         }
     }
