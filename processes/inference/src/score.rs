@@ -2,15 +2,13 @@
 //! `match_predictions` and `ap_per_class`), so that label files written by `pepper detect`
 //! are scored by the same method as the model card (docs/detector.md).
 //!
-//! - Per image, a prediction is a true positive at IoU threshold `t` by ultralytics' matching:
-//!   every (truth, prediction) pair of the same class with IoU >= t, ordered by IoU
-//!   descending; each prediction keeps its best truth; then each truth keeps, among the
-//!   predictions that chose it, the most confident one (the lowest index when predictions are
-//!   in descending confidence, as NMS returns them).
+//! - Per image, predictions in descending confidence take, one by one, the untaken truth of
+//!   their class with the highest IoU; a take at IoU >= t is a true positive (ultralytics
+//!   8.4.190's `match_predictions`, the version that evaluated the shipped model).
 //! - Over the data set, per class present in the truth: predictions sorted by confidence
 //!   (stable), cumulative TP and FP, recall = TP / truths, precision = TP / (TP + FP); AP is
 //!   COCO's 101-point interpolation of the precision envelope, integrated with the trapezoid
-//!   rule (`compute_ap`, method "interp"). mAP50 is the mean AP at IoU 0.5 over those classes.
+//!   rule (`compute_ap`), precision 0 beyond the highest recall reached. mAP50 is the mean AP at IoU 0.5 over those classes.
 //!
 //! Coordinates may be normalised or in pixels: IoU does not change when an axis is scaled.
 
@@ -56,47 +54,44 @@ impl ScoredBox {
 
 /// Which predictions of one image are true positives at `iou_threshold` (indices as given;
 /// pass predictions in descending confidence, as detectors and label files list them).
+/// ultralytics 8.4's greedy matching: each prediction in turn takes the truth of the same class
+/// with the highest IoU among those not yet taken (the first on ties); it is a true positive,
+/// and the truth taken, when that IoU reaches the threshold.
 pub fn match_predictions(truth: &[ScoredBox], predictions: &[ScoredBox], iou_threshold: f64) -> Vec<bool> {
     let mut correct = vec![false; predictions.len()];
-    // (truth, prediction, iou) of every same-class pair at or above the threshold.
-    let mut pairs: Vec<(usize, usize, f64)> = Vec::new();
-    for (ti, t) in truth.iter().enumerate() {
-        for (pi, p) in predictions.iter().enumerate() {
-            if t.class_id != p.class_id {
-                continue;
-            }
-            let iou = t.iou(p);
-            if iou >= iou_threshold {
-                pairs.push((ti, pi, iou));
+    let mut taken = vec![false; truth.len()];
+    for (pi, p) in predictions.iter().enumerate() {
+        let mut best: Option<(usize, f64)> = None;
+        for (ti, t) in truth.iter().enumerate() {
+            // Taken truths and other classes count as IoU 0, as the masked matrix has them.
+            let iou = if taken[ti] || t.class_id != p.class_id { 0.0 } else { t.iou(p) };
+            if best.is_none_or(|(_, b)| iou > b) {
+                best = Some((ti, iou));
             }
         }
-    }
-    // Best IoU first; each prediction keeps its first (best) pair.
-    pairs.sort_by(|a, b| b.2.total_cmp(&a.2));
-    let mut best_of_pred: BTreeMap<usize, usize> = BTreeMap::new();
-    for (ti, pi, _) in &pairs {
-        best_of_pred.entry(*pi).or_insert(*ti);
-    }
-    // numpy's unique leaves them ordered by prediction index; each truth keeps its first.
-    let mut taken: BTreeMap<usize, usize> = BTreeMap::new();
-    for (pi, ti) in &best_of_pred {
-        taken.entry(*ti).or_insert(*pi);
-    }
-    for pi in taken.values() {
-        correct[*pi] = true;
+        if let Some((ti, iou)) = best {
+            if iou >= iou_threshold {
+                correct[pi] = true;
+                taken[ti] = true;
+            }
+        }
     }
     correct
 }
 
-/// COCO's 101-point interpolated AP of one precision-recall curve (ultralytics' `compute_ap`).
+/// COCO's 101-point interpolated AP of one precision-recall curve (ultralytics 8.4's
+/// `compute_ap`): the curve gets the sentinels (0, 1) in front and (last recall, 0), (1, 0)
+/// behind, so precision is 0 beyond the highest recall reached.
 pub fn compute_ap(recall: &[f64], precision: &[f64]) -> f64 {
-    let mut mrec = Vec::with_capacity(recall.len() + 2);
+    let mut mrec = Vec::with_capacity(recall.len() + 3);
     mrec.push(0.0);
     mrec.extend_from_slice(recall);
+    mrec.push(recall.last().copied().unwrap_or(1.0));
     mrec.push(1.0);
-    let mut mpre = Vec::with_capacity(precision.len() + 2);
+    let mut mpre = Vec::with_capacity(precision.len() + 3);
     mpre.push(1.0);
     mpre.extend_from_slice(precision);
+    mpre.push(0.0);
     mpre.push(0.0);
     // Precision envelope: the running maximum from the right.
     for i in (0..mpre.len() - 1).rev() {
@@ -306,23 +301,31 @@ mod tests {
     }
 
     #[test]
-    fn perfect_detections_score_one_and_none_score_zero() {
+    fn perfect_detections_score_0995_and_none_zero() {
         let truth = [b(0.0, 0.0, 10.0, 10.0, 1.0), b(20.0, 20.0, 30.0, 30.0, 1.0)];
         let mut s = ApScorer::default();
         s.add_image(&truth, &truth);
-        assert!((s.report().map50 - 1.0).abs() < 1e-12, "{:?}", s.report());
+        // 0.995, not 1: the last grid point (recall 1.0) reads the appended 0 precision, as in
+        // ultralytics.
+        assert!((s.report().map50 - 0.995).abs() < 1e-12, "{:?}", s.report());
         let mut s = ApScorer::default();
         s.add_image(&truth, &[]);
         assert_eq!(s.report().map50, 0.0);
     }
 
     #[test]
-    fn a_duplicate_is_a_false_positive_and_the_best_iou_wins_the_match() {
+    fn a_duplicate_is_a_false_positive_and_the_more_confident_prediction_takes_the_truth() {
         let truth = [b(0.0, 0.0, 10.0, 10.0, 1.0)];
-        // Prediction 0 (more confident) overlaps less than prediction 1: each prediction
-        // picks the truth, and the truth keeps the lower index among them.
+        // Prediction 0 (more confident) overlaps less than prediction 1, and still takes it.
         let preds = [b(1.0, 0.0, 10.0, 10.0, 0.9), b(0.0, 0.0, 10.0, 10.0, 0.8)];
         assert_eq!(match_predictions(&truth, &preds, 0.5), vec![true, false]);
+        // Each prediction takes its best untaken truth: the second one falls back to the other.
+        let two = [b(0.0, 0.0, 10.0, 10.0, 1.0), b(2.0, 0.0, 12.0, 10.0, 1.0)];
+        let preds = [b(1.0, 0.0, 11.0, 10.0, 0.9), b(0.0, 0.0, 10.0, 10.0, 0.8)];
+        assert_eq!(match_predictions(&two, &preds, 0.5), vec![true, true]);
+        // A best truth below the threshold leaves the prediction false and the truth free.
+        let preds = [b(7.0, 0.0, 17.0, 10.0, 0.9), b(2.0, 0.0, 12.0, 10.0, 0.8)];
+        assert_eq!(match_predictions(&two, &preds, 0.5), vec![false, true]);
         // Below the threshold nothing matches; another class never matches.
         assert_eq!(match_predictions(&truth, &[b(6.0, 0.0, 16.0, 10.0, 0.9)], 0.5), vec![false]);
         let mut other = b(0.0, 0.0, 10.0, 10.0, 0.9);
@@ -348,6 +351,10 @@ mod tests {
         assert!((ap - want).abs() < 1e-12, "{ap} vs {want}");
         // One TP of one truth: precision 1 to recall 1, the last trapezoid falls to 0.
         assert!((compute_ap(&[1.0], &[1.0]) - 0.995).abs() < 1e-12);
+        // A curve that stops short of recall 1 has precision 0 beyond it (values from
+        // ultralytics 8.4.190's compute_ap): 49 trapezoids at 1 and one down to 0.
+        assert!((compute_ap(&[0.5], &[1.0]) - 0.495).abs() < 1e-12);
+        assert!((compute_ap(&[0.25, 0.5], &[1.0, 0.5]) - 0.435).abs() < 1e-12);
     }
 
     #[test]
