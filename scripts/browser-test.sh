@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Drives the operator page in headless Debian chromium through playwright-core
-# (tools/browser-test): live image updates, actions refused without the token, stop accepted
-# with it, a screenshot in target/browser-test/ (or $1). Installs chromium (apt) and the locked
+# (tools/browser-test): live image updates, the depth scale, sparklines and outcome counts,
+# panels that fit at 1280 px, actions refused without the token, stop accepted with it, a
+# screenshot in target/browser-test/ (or $1). Installs chromium (apt) and the locked
 # npm package into tools/browser-test/node_modules when missing.
 set -euo pipefail
 root="$(cd "$(dirname "$0")/.." && pwd)"
@@ -22,7 +23,7 @@ fi
 bin="${PEPPER_BIN_DIR:-}"
 if [ -z "$bin" ]; then
     echo "browser-test: building pepper and the stage binaries"
-    cargo build -q -p pepper-supervisor -p pepper-capture -p pepper-probe -p pepper-sim -p pepper-hwio --bins
+    cargo build -q -p pepper-supervisor -p pepper-capture -p pepper-probe -p pepper-sim -p pepper-hwio -p pepper-operator --bins
     bin="$CARGO_TARGET_DIR/debug"
 fi
 timeout 300 node tools/browser-test/test.mjs "$bin/pepper" "$out"

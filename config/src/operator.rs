@@ -1,12 +1,12 @@
 use crate::Validator;
 use serde::{Deserialize, Serialize};
 
-/// The supervisor's operator web page (docs/operator.md).
+/// The operator web page, the stage `pepper-operator` (docs/operator.md).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct OperatorConfig {
-    /// Serve the page at all. A page that cannot bind its address is logged and skipped: it
-    /// never stops the harvest.
+    /// Run the page at all (with "operator" in `supervisor.stages`). A page that cannot bind its
+    /// address logs it and tries again; it never stops the harvest.
     pub enabled: bool,
     /// `host:port` to listen on. Loopback by default: the page is plain HTTP. Port 0 lets the
     /// OS pick a free port (tests); the address is logged.

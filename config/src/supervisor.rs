@@ -2,7 +2,7 @@ use crate::Validator;
 use serde::{Deserialize, Serialize};
 
 /// Stage names `pepper run` may start.
-pub const KNOWN_STAGES: [&str; 7] = [
+pub const KNOWN_STAGES: [&str; 8] = [
     "sim",
     "capture",
     "inference",
@@ -10,6 +10,7 @@ pub const KNOWN_STAGES: [&str; 7] = [
     "planning",
     "hwio",
     "probe",
+    "operator",
 ];
 
 /// Restart policy and liveness of the supervised stages.

@@ -8,20 +8,24 @@
 
 pub mod frame;
 pub mod frame_pipe;
+pub mod ids;
 pub mod ipc;
 pub mod messages;
+pub mod operator;
 pub mod reject;
 pub mod services;
 pub mod stage;
 pub mod time;
 
 pub use frame::*;
+pub use ids::*;
 pub use messages::*;
+pub use operator::*;
 pub use reject::*;
 pub use services::*;
 
 /// Bumped whenever the layout or meaning of any message changes.
-pub const FORMAT_VERSION: u32 = 1;
+pub const FORMAT_VERSION: u32 = 2;
 
 /// A row-major 4x4 homogeneous transform, `a_T_b` maps points in frame `b` to frame `a`.
 pub type Transform4 = [f64; 16];

@@ -478,10 +478,12 @@ pub enum StageId {
     Hwio = 5,
     Sim = 6,
     Probe = 7,
+    /// The operator page (`pepper-operator`): supervised like the others, never critical.
+    Operator = 8,
 }
 
 impl StageId {
-    pub const ALL: [StageId; 7] = [
+    pub const ALL: [StageId; 8] = [
         StageId::Capture,
         StageId::Inference,
         StageId::Tracking,
@@ -489,6 +491,7 @@ impl StageId {
         StageId::Hwio,
         StageId::Sim,
         StageId::Probe,
+        StageId::Operator,
     ];
 
     pub fn from_u32(v: u32) -> Option<Self> {
@@ -505,6 +508,7 @@ impl StageId {
             StageId::Hwio => "hwio",
             StageId::Sim => "sim",
             StageId::Probe => "probe",
+            StageId::Operator => "operator",
         }
     }
 
@@ -648,6 +652,9 @@ pub struct SupervisorStatus {
     pub supervisor_pid: u32,
     /// 1 when every stage is healthy.
     pub all_healthy: u32,
+    /// What the operator holds: an [`crate::OperatorMode`] value.
+    pub operator_mode: u32,
+    pub _pad: u32,
     pub time_ns: u64,
     pub uptime_ns: u64,
     pub stages: [StageStatus; MAX_SUPERVISED_STAGES],
@@ -673,6 +680,9 @@ impl SupervisorStatus {
         }
         if self.count as usize > MAX_SUPERVISED_STAGES {
             return Err(RejectReason::CountOverCapacity);
+        }
+        if crate::OperatorMode::from_u32(self.operator_mode).is_none() {
+            return Err(RejectReason::UnknownEnumValue);
         }
         for s in self.as_slice() {
             if StageId::from_u32(s.stage).is_none() || StageState::from_u32(s.state).is_none() {

@@ -33,6 +33,11 @@ pub fn safety(ns: &str) -> String {
     format!("pepper/{ns}/safety")
 }
 
+/// The operator page's buttons, request-response: pepper-operator (client) -> supervisor (server).
+pub fn operator_control(ns: &str) -> String {
+    format!("pepper/{ns}/operator/control")
+}
+
 /// The simulated world's true state: pepper-sim -> capture's `sim` backend only. Ground truth:
 /// no pipeline stage may subscribe to it.
 pub fn sim_world(ns: &str) -> String {
@@ -82,6 +87,7 @@ mod tests {
             arm_state(ns),
             pick(ns),
             safety(ns),
+            operator_control(ns),
             sim_world(ns),
         ];
         for s in StageId::ALL {

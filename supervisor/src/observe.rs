@@ -48,6 +48,7 @@ pub fn print_status(status: &SupervisorStatus, as_json: bool) {
         let v = json!({
             "supervisor_pid": status.supervisor_pid,
             "all_healthy": status.all_healthy == 1,
+            "operator_mode": pepper_shared_types::OperatorMode::from_u32(status.operator_mode).map(|m| m.name()),
             "uptime_s": status.uptime_ns as f64 * 1e-9,
             "stages": stages,
         });

@@ -64,7 +64,16 @@ const ARM_STATE_FRESH: Duration = Duration::from_secs(1);
 /// The rule: does this failure put the arm into the safe state? (`arm_busy`: a pick in
 /// progress, or the arm anywhere but idle at home.)
 pub fn needs_safe_stop(stage: StageId, kind: FailureKind, arm_busy: bool) -> bool {
+    if is_auxiliary(stage) {
+        return false;
+    }
     is_motion_critical(stage) || kind == FailureKind::Hung || arm_busy
+}
+
+/// Stages outside the pipeline: the operator page. Their failures never stop the arm, never
+/// hold a resume and never end the run; they are restarted, that is all.
+pub fn is_auxiliary(stage: StageId) -> bool {
+    stage == StageId::Operator
 }
 
 /// Which way a stop went out.
@@ -181,6 +190,18 @@ impl SafeState {
                 self.latest_arm = Some((a, Instant::now()));
             }
         }
+    }
+
+    /// The newest valid arm state, if hwio published one.
+    pub fn latest_arm(&self) -> Option<ArmState> {
+        self.latest_arm.as_ref().map(|(a, _)| *a)
+    }
+
+    /// A command the operator asked for (through the page): published like the supervisor's own,
+    /// without taking part in the supervisor's stop-and-resume.
+    pub fn publish_operator(&mut self, kind: SafetyCommandKind, why: &str) {
+        log::warn!("operator: {kind:?} ({why})");
+        self.publish(kind);
     }
 
     /// Whether the newest arm state says a pick is under way.
@@ -411,6 +432,14 @@ mod tests {
                 "{s:?} hanging (lost heartbeats) does"
             );
             assert!(!needs_safe_stop(s, StartupTimeout, false));
+        }
+        for kind in [Died, Hung, StartupTimeout] {
+            for busy in [false, true] {
+                assert!(
+                    !needs_safe_stop(StageId::Operator, kind, busy),
+                    "the operator page never stops the arm ({kind:?}, busy {busy})"
+                );
+            }
         }
     }
 }

@@ -1,7 +1,8 @@
 //! `pepper run`: the supervision loop.
 
 use crate::child::{describe_exit, stage_binary, StageChild};
-use crate::safety::{needs_safe_stop, FailureKind, SafeState, SafetyEvent};
+use crate::operator::OperatorDesk;
+use crate::safety::{is_auxiliary, needs_safe_stop, FailureKind, SafeState, SafetyEvent};
 use crate::systemd::SystemdNotifier;
 use iceoryx2::prelude::{CallbackProgression, SignalHandlingMode, WaitSetBuilder};
 use iceoryx2::waitset::WaitSetRunResult;
@@ -158,6 +159,8 @@ struct Slot {
     backoff: Backoff,
     next_start: Option<Instant>,
     last_exit: String,
+    /// Outside the pipeline (the operator page): restarted, never critical.
+    auxiliary: bool,
 }
 
 /// A stage failure found in one pass of the loop (the process is already killed and reaped).
@@ -205,6 +208,10 @@ pub fn run(config: &Config, opts: &RunOptions) -> Result<RunSummary, SupervisorE
     for name in &sup.stages {
         let stage = StageId::from_name(name)
             .ok_or_else(|| SupervisorError::Setup(format!("unknown stage {name}")))?;
+        if stage == StageId::Operator && !config.operator.enabled {
+            log::info!("operator page off (operator.enabled = false)");
+            continue;
+        }
         let binary = stage_binary(name).map_err(SupervisorError::Setup)?;
         listeners.push(HeartbeatListener::new(&node, &ns, stage, deadline)?);
         slots.push(Slot {
@@ -224,6 +231,7 @@ pub fn run(config: &Config, opts: &RunOptions) -> Result<RunSummary, SupervisorE
             ),
             next_start: Some(Instant::now()),
             last_exit: String::new(),
+            auxiliary: is_auxiliary(stage),
         });
     }
     let waitset = WaitSetBuilder::new()
@@ -240,6 +248,8 @@ pub fn run(config: &Config, opts: &RunOptions) -> Result<RunSummary, SupervisorE
         );
     }
     let mut safety = SafeState::new(&node, config)?;
+    // The page's buttons: answered here, a few per pass, never waited on.
+    let mut desk = OperatorDesk::new(&node, &ns)?;
     let status_pub =
         MessagePublisher::<SupervisorStatus>::new(&node, &pepper_shared_types::supervisor_status(&ns))?;
     let mut systemd = SystemdNotifier::from_env();
@@ -351,14 +361,18 @@ pub fn run(config: &Config, opts: &RunOptions) -> Result<RunSummary, SupervisorE
             }
             start_if_due(slot, now, opts);
         }
-        let healthy = slots.iter().all(|s| s.healthy);
-        for ev in safety.poll(healthy, now) {
+        // The operator page's health is its own: its absence never holds the harvest.
+        let healthy = slots.iter().filter(|s| !s.auxiliary).all(|s| s.healthy);
+        desk.on_arm_state(&mut safety);
+        desk.poll(&mut safety, healthy);
+        // While the operator holds the arm stopped, the supervisor's own resume waits.
+        for ev in safety.poll(healthy && !desk.holds(), now) {
             emit(opts, RunEvent::Safety(ev));
         }
         if healthy && !all_healthy_logged {
             log::info!(
                 "all {} stages healthy after {:.2} s",
-                slots.len(),
+                slots.iter().filter(|s| !s.auxiliary).count(),
                 began.elapsed().as_secs_f64()
             );
             systemd.ready();
@@ -369,7 +383,8 @@ pub fn run(config: &Config, opts: &RunOptions) -> Result<RunSummary, SupervisorE
         systemd.status(&summary_line(&slots, safety.is_stopped()));
         if now.duration_since(last_status) >= STATUS_PERIOD {
             last_status = now;
-            let status = status_message(&slots, began, healthy);
+            let mut status = status_message(&slots, began, healthy);
+            status.operator_mode = desk.mode() as u32;
             if let Err(e) = status_pub.publish(&status) {
                 log::warn!("status not published: {e}");
             }
@@ -442,6 +457,8 @@ fn status_message(slots: &[Slot], began: Instant, all_healthy: bool) -> Supervis
         count: slots.len() as u32,
         supervisor_pid: std::process::id(),
         all_healthy: all_healthy as u32,
+        operator_mode: 0,
+        _pad: 0,
         time_ns: monotonic_ns(),
         uptime_ns: began.elapsed().as_nanos() as u64,
         stages: [pepper_shared_types::bytemuck_zeroed(); MAX_SUPERVISED_STAGES],
@@ -567,7 +584,7 @@ fn after_failure(slot: &mut Slot, now: Instant) -> Result<(), SupervisorError> {
         Ok(_) => {}
         Err(e) => log::warn!("dead-node cleanup failed: {e}"),
     }
-    if !slot.window.allow(now) {
+    if !slot.window.allow(now) && !slot.auxiliary {
         return Err(SupervisorError::RestartLimit {
             stage: slot.name.clone(),
             restarts: slot.window.count(),

@@ -1,6 +1,7 @@
-//! The operator page end to end: `pepper run` (capture + probe) serves the page, the live JPEG
-//! follows the shared-memory frames, and the actions are refused without the token and
-//! accepted with it (the stop published as a safety command).
+//! The operator page end to end: `pepper run` (capture + probe + the page's own stage) serves
+//! the page, the live JPEG follows the shared-memory frames, and the actions are refused
+//! without the token and accepted with it: the supervisor answers the page's request and
+//! publishes the stop as a safety command.
 
 use pepper_integration_tests::*;
 use std::io::{Read, Write};
@@ -20,7 +21,7 @@ width = 320
 height = 240
 fps = 15
 [supervisor]
-stages = ["capture", "probe"]
+stages = ["capture", "probe", "operator"]
 heartbeat_deadline_ms = 3000
 [operator]
 address = "127.0.0.1:0"
@@ -150,7 +151,19 @@ fn page_serves_live_images_and_guards_the_actions() {
         .iter()
         .filter_map(|s| s["stage"].as_str())
         .collect();
-    assert_eq!(stages, vec!["capture", "probe"]);
+    assert_eq!(stages, vec!["capture", "probe", "operator"]);
+    // The depth image's colour scale, in mm, and the stages' recent history for the sparklines.
+    let range = state["depth_range_mm"].as_array().cloned().unwrap_or_default();
+    assert_eq!(range.len(), 2, "depth range in the state: {state}");
+    let deadline = Instant::now() + GENEROUS;
+    loop {
+        let h = request(&addr, "GET", "/api/history", None).json();
+        if h["capture"]["rate_hz"].as_array().is_some_and(|a| a.len() >= 2) {
+            break;
+        }
+        assert!(Instant::now() < deadline, "no history of capture's rate: {h}");
+        std::thread::sleep(Duration::from_millis(500));
+    }
 
     // Actions: refused without or with a wrong token, nothing published.
     assert_eq!(request(&addr, "POST", "/api/action/stop", None).status, 401);
@@ -167,7 +180,7 @@ fn page_serves_live_images_and_guards_the_actions() {
     assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
     assert_eq!(r.json()["mode"], "stopped");
     run.wait_for("the stop published", GENEROUS, |l| {
-        l.contains("operator page: SafeStop")
+        l.contains("operator: SafeStop")
     });
     let deadline = Instant::now() + GENEROUS;
     loop {

@@ -50,7 +50,7 @@ device = "${join(work, "effector")}"
 [sim]
 time_scale = 8.0
 [supervisor]
-stages = ["sim", "capture", "hwio", "probe"]
+stages = ["sim", "capture", "hwio", "probe", "operator"]
 heartbeat_deadline_ms = 10000
 startup_timeout_ms = 90000
 `;
@@ -61,7 +61,7 @@ width = 640
 height = 360
 fps = 15
 [supervisor]
-stages = ["capture", "probe"]
+stages = ["capture", "probe", "operator"]
 heartbeat_deadline_ms = 3000
 `;
   writeFileSync(config, common + (graph === "sim" ? sim : capture));
@@ -96,7 +96,7 @@ try {
   browser = await chromium.launchPersistentContext(join(work, "profile"), {
     executablePath: process.env.CHROMIUM ?? "/usr/bin/chromium",
     headless: true,
-    viewport: { width: 1400, height: 1000 },
+    viewport: { width: 1280, height: 1000 },
     args: ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
       "--disable-background-networking", "--disable-component-update", "--disable-sync"],
   });
@@ -114,6 +114,29 @@ try {
   await page.waitForFunction(() => document.getElementById("health").textContent === "all healthy", null, { timeout: 30_000 });
   await page.waitForFunction(() => document.querySelectorAll("#stages tr").length >= 3, null, { timeout: 30_000 });
 
+  // Depth: the colour scale in mm is in the state and drawn under the image (taller than the
+  // color image by the bar); the caption names it.
+  await page.waitForFunction(() => /turbo scale \d+-\d+ mm/.test(document.getElementById("depth-info").textContent), null, { timeout: 30_000 });
+  const sizes = await page.evaluate(() => [document.getElementById("color").naturalHeight, document.getElementById("depth").naturalHeight]);
+  if (!(sizes[1] > sizes[0])) fail(`the depth image has no scale bar under it: heights ${sizes}`);
+  step(`depth ${await page.textContent("#depth-info")}`);
+  // Sparklines: every stage row gets a rate and a p99 line once two history samples exist.
+  await page.waitForFunction(() => {
+    const rows = [...document.querySelectorAll("#stages tr")].slice(1);
+    return rows.length >= 2 && rows.every((r) => r.querySelectorAll("svg.spark polyline").length === 2);
+  }, null, { timeout: 60_000 });
+  step(`sparklines in ${await page.evaluate(() => document.querySelectorAll("#stages svg.spark polyline").length)} cells`);
+  // The harvest log's counts per outcome.
+  const outcomes = await page.$$eval("#outcomes .bar .label", (ls) => ls.map((l) => l.textContent));
+  for (const o of ["success", "failed", "aborted", "refused"]) if (!outcomes.includes(o)) fail(`no ${o} count: ${outcomes}`);
+  // At 1280 px nothing overflows: no horizontal scroll, no panel wider than its box.
+  const overflow = await page.evaluate(() => {
+    const bad = [...document.querySelectorAll("section")].filter((s) => s.scrollWidth > s.clientWidth + 1).map((s) => s.querySelector("h2").textContent);
+    return { page: document.documentElement.scrollWidth, bad };
+  });
+  if (overflow.page > 1280 || overflow.bad.length) fail(`panels overflow at 1280 px: ${JSON.stringify(overflow)}`);
+  step("all panels fit at 1280 px");
+
   // Without the token, stop is refused.
   await page.fill("#token", "");
   await page.click("#btn-stop");
@@ -125,7 +148,7 @@ try {
   await page.click("#btn-stop");
   await page.waitForFunction(() => /^stop: 200/.test(document.getElementById("action-result").textContent), null, { timeout: 30_000 });
   await page.waitForFunction(() => document.getElementById("mode").textContent === "stopped", null, { timeout: 30_000 });
-  await waitLine((l) => l.includes("operator page: SafeStop"), 30_000, "the SafeStop command");
+  await waitLine((l) => l.includes("operator: SafeStop"), 30_000, "the SafeStop command");
   step(`with token: ${await page.textContent("#action-result")}; mode stopped, SafeStop published`);
   if (lines.some((l) => l.includes("[hwio]"))) {
     // hwio got the command and the emulated controller and end-effector acknowledged the stop.

@@ -228,9 +228,10 @@ pub fn reduce_color(view: &FrameView, out_width: u32) -> Rgb {
     img
 }
 
-/// The depth plane reduced to `out_width` and colorized: near is warm, far is cool, no depth is
-/// black. The range adapts to the frame (2nd to 98th percentile of the valid depths), so the
-/// plants stand out whatever the distance. Returns the image and the range in mm.
+/// The depth plane reduced to `out_width` and colorized with turbo: near is red, far is blue, no
+/// depth is black. The range adapts to the frame (2nd to 98th percentile of the valid depths),
+/// so the plants stand out whatever the distance; [`draw_depth_scale`] adds the scale in mm.
+/// Returns the image and the range in mm.
 pub fn colorize_depth(view: &FrameView, out_width: u32) -> (Rgb, Option<(f64, f64)>) {
     let (w, h) = (view.header.depth_width, view.header.depth_height);
     let out_w = out_width.min(w).max(1);
@@ -277,26 +278,96 @@ pub fn colorize_depth(view: &FrameView, out_width: u32) -> (Rgb, Option<(f64, f6
             continue;
         }
         let t = ((*d as f64 * scale_mm - near) / (far - near)).clamp(0.0, 1.0);
-        img.data[i * 3..i * 3 + 3].copy_from_slice(&heat(1.0 - t));
+        img.data[i * 3..i * 3 + 3].copy_from_slice(&turbo(1.0 - t));
     }
     (img, Some((near, far)))
 }
 
-/// A blue -> cyan -> green -> yellow -> red ramp for t in 0..=1.
-pub fn heat(t: f64) -> [u8; 3] {
-    let t = t.clamp(0.0, 1.0) * 4.0;
-    let (r, g, b) = match t as u32 {
-        0 => (0.0, t, 1.0),
-        1 => (0.0, 1.0, 2.0 - t),
-        2 => (t - 2.0, 1.0, 0.0),
-        _ => (1.0, (4.0 - t).max(0.0), 0.0),
-    };
-    [(r * 255.0) as u8, (g * 255.0) as u8, (b * 255.0) as u8]
+/// Turbo (Anton Mikhailov, Google; Copyright 2019 Google LLC, Apache-2.0), the perceptual
+/// rainbow of depth viewers: dark blue at 0 through green to dark red at 1, 256 entries
+/// (taken from matplotlib's copy of the table, rounded to 8 bits).
+pub const TURBO: [[u8; 3]; 256] = [
+    [48, 18, 59], [50, 21, 67], [51, 24, 74], [52, 27, 81], [53, 30, 88], [54, 33, 95], [55, 36, 102], [56, 39, 109],
+    [57, 42, 115], [58, 45, 121], [59, 47, 128], [60, 50, 134], [61, 53, 139], [62, 56, 145], [63, 59, 151], [63, 62, 156],
+    [64, 64, 162], [65, 67, 167], [65, 70, 172], [66, 73, 177], [66, 75, 181], [67, 78, 186], [68, 81, 191], [68, 84, 195],
+    [68, 86, 199], [69, 89, 203], [69, 92, 207], [69, 94, 211], [70, 97, 214], [70, 100, 218], [70, 102, 221], [70, 105, 224],
+    [70, 107, 227], [71, 110, 230], [71, 113, 233], [71, 115, 235], [71, 118, 238], [71, 120, 240], [71, 123, 242], [70, 125, 244],
+    [70, 128, 246], [70, 130, 248], [70, 133, 250], [70, 135, 251], [69, 138, 252], [69, 140, 253], [68, 143, 254], [67, 145, 254],
+    [66, 148, 255], [65, 150, 255], [64, 153, 255], [62, 155, 254], [61, 158, 254], [59, 160, 253], [58, 163, 252], [56, 165, 251],
+    [55, 168, 250], [53, 171, 248], [51, 173, 247], [49, 175, 245], [47, 178, 244], [46, 180, 242], [44, 183, 240], [42, 185, 238],
+    [40, 188, 235], [39, 190, 233], [37, 192, 231], [35, 195, 228], [34, 197, 226], [32, 199, 223], [31, 201, 221], [30, 203, 218],
+    [28, 205, 216], [27, 208, 213], [26, 210, 210], [26, 212, 208], [25, 213, 205], [24, 215, 202], [24, 217, 200], [24, 219, 197],
+    [24, 221, 194], [24, 222, 192], [24, 224, 189], [25, 226, 187], [25, 227, 185], [26, 228, 182], [28, 230, 180], [29, 231, 178],
+    [31, 233, 175], [32, 234, 172], [34, 235, 170], [37, 236, 167], [39, 238, 164], [42, 239, 161], [44, 240, 158], [47, 241, 155],
+    [50, 242, 152], [53, 243, 148], [56, 244, 145], [60, 245, 142], [63, 246, 138], [67, 247, 135], [70, 248, 132], [74, 248, 128],
+    [78, 249, 125], [82, 250, 122], [85, 250, 118], [89, 251, 115], [93, 252, 111], [97, 252, 108], [101, 253, 105], [105, 253, 102],
+    [109, 254, 98], [113, 254, 95], [117, 254, 92], [121, 254, 89], [125, 255, 86], [128, 255, 83], [132, 255, 81], [136, 255, 78],
+    [139, 255, 75], [143, 255, 73], [146, 255, 71], [150, 254, 68], [153, 254, 66], [156, 254, 64], [159, 253, 63], [161, 253, 61],
+    [164, 252, 60], [167, 252, 58], [169, 251, 57], [172, 251, 56], [175, 250, 55], [177, 249, 54], [180, 248, 54], [183, 247, 53],
+    [185, 246, 53], [188, 245, 52], [190, 244, 52], [193, 243, 52], [195, 241, 52], [198, 240, 52], [200, 239, 52], [203, 237, 52],
+    [205, 236, 52], [208, 234, 52], [210, 233, 53], [212, 231, 53], [215, 229, 53], [217, 228, 54], [219, 226, 54], [221, 224, 55],
+    [223, 223, 55], [225, 221, 55], [227, 219, 56], [229, 217, 56], [231, 215, 57], [233, 213, 57], [235, 211, 57], [236, 209, 58],
+    [238, 207, 58], [239, 205, 58], [241, 203, 58], [242, 201, 58], [244, 199, 58], [245, 197, 58], [246, 195, 58], [247, 193, 58],
+    [248, 190, 57], [249, 188, 57], [250, 186, 57], [251, 184, 56], [251, 182, 55], [252, 179, 54], [252, 177, 54], [253, 174, 53],
+    [253, 172, 52], [254, 169, 51], [254, 167, 50], [254, 164, 49], [254, 161, 48], [254, 158, 47], [254, 155, 45], [254, 153, 44],
+    [254, 150, 43], [254, 147, 42], [254, 144, 41], [253, 141, 39], [253, 138, 38], [252, 135, 37], [252, 132, 35], [251, 129, 34],
+    [251, 126, 33], [250, 123, 31], [249, 120, 30], [249, 117, 29], [248, 114, 28], [247, 111, 26], [246, 108, 25], [245, 105, 24],
+    [244, 102, 23], [243, 99, 21], [242, 96, 20], [241, 93, 19], [240, 91, 18], [239, 88, 17], [237, 85, 16], [236, 83, 15],
+    [235, 80, 14], [234, 78, 13], [232, 75, 12], [231, 73, 12], [229, 71, 11], [228, 69, 10], [226, 67, 10], [225, 65, 9],
+    [223, 63, 8], [221, 61, 8], [220, 59, 7], [218, 57, 7], [216, 55, 6], [214, 53, 6], [212, 51, 5], [210, 49, 5],
+    [208, 47, 5], [206, 45, 4], [204, 43, 4], [202, 42, 4], [200, 40, 3], [197, 38, 3], [195, 37, 3], [193, 35, 2],
+    [190, 33, 2], [188, 32, 2], [185, 30, 2], [183, 29, 2], [180, 27, 1], [178, 26, 1], [175, 24, 1], [172, 23, 1],
+    [169, 22, 1], [167, 20, 1], [164, 19, 1], [161, 18, 1], [158, 16, 1], [155, 15, 1], [152, 14, 1], [149, 13, 1],
+    [146, 11, 1], [142, 10, 1], [139, 9, 2], [136, 8, 2], [133, 7, 2], [129, 6, 2], [126, 5, 2], [122, 4, 3],
+];
+
+/// Turbo at `t` in 0..=1 (NaN reads as 0).
+pub fn turbo(t: f64) -> [u8; 3] {
+    let t = if t.is_finite() { t.clamp(0.0, 1.0) } else { 0.0 };
+    TURBO[(t * 255.0).round() as usize]
+}
+
+/// Height added under the depth image for its scale.
+pub const SCALE_BAR_HEIGHT_PX: u32 = 34;
+
+/// Returns `img` with a scale bar under it: the colour ramp from `near_mm` (left, red) to
+/// `far_mm` (right, blue) with ticks labelled in mm at both ends and in the middle.
+pub fn draw_depth_scale(img: &mut Rgb, near_mm: f64, far_mm: f64) {
+    let (w, h) = (img.width, img.height);
+    let mut out = Rgb::new(w, h + SCALE_BAR_HEIGHT_PX);
+    out.data[..img.data.len()].copy_from_slice(&img.data);
+    out.fill_rect(0, h as i64, w as i64 - 1, (h + SCALE_BAR_HEIGHT_PX) as i64 - 1, [24, 24, 24]);
+    let (x0, x1) = (8i64, w as i64 - 9);
+    let (y0, y1) = (h as i64 + 4, h as i64 + 13);
+    for x in x0..=x1 {
+        let t = (x - x0) as f64 / (x1 - x0).max(1) as f64;
+        let c = turbo(1.0 - t);
+        for y in y0..=y1 {
+            out.put(x, y, c);
+        }
+    }
+    let label = |mm: f64| format!("{mm:.0} MM");
+    let ticks = [(x0, near_mm), ((x0 + x1) / 2, (near_mm + far_mm) / 2.0), (x1, far_mm)];
+    for (i, (x, mm)) in ticks.iter().enumerate() {
+        for y in y1 + 1..=y1 + 3 {
+            out.put(*x, y, [230, 230, 230]);
+        }
+        let text = label(*mm);
+        // 3x5 font at scale 2: 8 px per character plus the backing's margin.
+        let tw = text.chars().count() as i64 * 8 + 2;
+        let tx = match i {
+            0 => x0,
+            1 => x - tw / 2,
+            _ => x1 - tw + 1,
+        };
+        out.draw_text(tx, y1 + 4, &text, 2, [230, 230, 230]);
+    }
+    *img = out;
 }
 
 /// Draws the tracks of `tracks` onto `img` (a reduction of a `color_width` x `color_height`
-/// frame): box in the state's color, a label with the id (low 32 bits; the tracking epoch is
-/// in the high bits), the state and the depth, and a cross at the projected smoothed 3D point.
+/// frame): box in the state's color, a label with the id (as [`pepper_shared_types::TrackId`]
+/// prints it), the state and the depth, and a cross at the projected smoothed 3D point.
 /// `look` decides each track's state from the harvest log.
 pub fn draw_tracks(img: &mut Rgb, view: &FrameView, tracks: &TrackList, look: &dyn Fn(&Track) -> TrackLook) {
     let sx = img.width as f64 / view.header.color_width as f64;
@@ -310,7 +381,7 @@ pub fn draw_tracks(img: &mut Rgb, view: &FrameView, tracks: &TrackList, look: &d
         let (x1, y1) = ((b.x_max_px as f64 * sx) as i64, (b.y_max_px as f64 * sy) as i64);
         img.draw_rect(x0, y0, x1, y1, 2, c);
         let p = t.point_smoothed_camera_mm;
-        let mut label = format!("#{} {}", t.track_id & 0xffff_ffff, l.name());
+        let mut label = format!("#{} {}", pepper_shared_types::TrackId(t.track_id), l.name());
         if t.flags & TRACK_FLAG_HAS_SMOOTHED_POINT != 0 && p[2] > 1.0 {
             label.push_str(&format!(" Z{:.0}", p[2]));
             // The point projects through the color intrinsics (pinhole; distortion is small at
@@ -389,7 +460,7 @@ mod tests {
     }
 
     #[test]
-    fn depth_is_colorized_near_warm_far_cool_holes_black() {
+    fn depth_is_colorized_in_turbo_near_red_far_blue_holes_black() {
         let h = header(200, 100);
         let p = payload(&h);
         let v = FrameView::new(&h, &p).expect("valid");
@@ -402,8 +473,9 @@ mod tests {
         assert_eq!(img.pixel(0, 0), Some([0, 0, 0]), "no depth is black");
         let left = img.pixel(10, 10).expect("in");
         let right = img.pixel(90, 10).expect("in");
-        assert!(left[0] > 200 && left[2] < 50, "near is red: {left:?}");
-        assert!(right[2] > 200 && right[0] < 50, "far is blue: {right:?}");
+        assert_eq!(left, turbo(1.0), "near is turbo's red end: {left:?}");
+        assert_eq!(right, turbo(0.0), "far is turbo's blue end: {right:?}");
+        assert!(left[0] > 100 && left[2] < 20 && right[2] > 50 && right[0] < 60);
     }
 
     #[test]
@@ -479,9 +551,25 @@ mod tests {
     }
 
     #[test]
-    fn heat_ramp_ends() {
-        assert_eq!(heat(0.0), [0, 0, 255]);
-        assert_eq!(heat(1.0), [255, 0, 0]);
-        assert_eq!(heat(f64::NAN), heat(0.0));
+    fn turbo_runs_blue_green_red_and_the_scale_bar_is_labelled() {
+        assert_eq!(turbo(0.0), [48, 18, 59]);
+        assert_eq!(turbo(1.0), [122, 4, 3]);
+        let mid = turbo(0.5);
+        assert!(mid[1] > 200, "green in the middle: {mid:?}");
+        assert_eq!(turbo(f64::NAN), turbo(0.0));
+        // Perceptual: neighbouring entries never jump.
+        for w in TURBO.windows(2) {
+            let d: i32 = (0..3).map(|c| (w[0][c] as i32 - w[1][c] as i32).abs()).sum();
+            assert!(d <= 24, "{w:?}");
+        }
+        let mut img = Rgb::new(200, 50);
+        draw_depth_scale(&mut img, 400.0, 900.0);
+        assert_eq!((img.width, img.height), (200, 50 + SCALE_BAR_HEIGHT_PX));
+        assert_eq!(img.pixel(8, 55), Some(turbo(1.0)), "the ramp starts at near (red)");
+        assert_eq!(img.pixel(191, 55), Some(turbo(0.0)), "and ends at far (blue)");
+        assert_eq!(img.pixel(100, 10), Some([0, 0, 0]), "the image itself is unchanged");
+        // Tick labels drawn under the ramp.
+        let light = (0..200).flat_map(|x| (68..80).map(move |y| (x, y))).filter(|(x, y)| img.pixel(*x, *y) == Some([230, 230, 230])).count();
+        assert!(light > 60, "{light} label pixels");
     }
 }
