@@ -21,7 +21,6 @@ pub mod ids;
 pub mod kalman;
 pub mod mot;
 pub mod offline;
-pub mod plot;
 pub mod point;
 pub mod report;
 pub mod sequence;

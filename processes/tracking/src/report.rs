@@ -6,7 +6,7 @@ use crate::depth::DepthInput;
 use crate::eval::{kalman_filtered, kalman_noise_ratios, kalman_noise_ratios_with, score, Scores};
 use crate::mot::{write_file, MotRow};
 use crate::offline::{format_results, track_mot_rows};
-use crate::plot::{render, Series, COLOURS, GRAY};
+use pepper_report::figures::{Curve, LineLook, LinePanels, Panel};
 use crate::synth::{crossing, generate, normal, SynthParams, SynthSequence};
 use crate::synth3d::{Frame3d, Scene3d, Scene3dParams};
 use crate::tracker::{noise_matrices, Tracker};
@@ -472,77 +472,73 @@ pub fn build_report(
         )?;
     }
 
-    // Figures 10 and 11.
-    let png = |img: image::RgbImage| -> anyhow::Result<Vec<u8>> {
-        let mut out = std::io::Cursor::new(Vec::new());
-        img.write_to(&mut out, image::ImageFormat::Png)?;
-        Ok(out.into_inner())
+    // Figures 10 and 11 (pepper_report: axes, units, legends; PNG and SVG).
+    let figure = |stem: &str, fig: &LinePanels, files: &mut Vec<(String, Vec<u8>)>| -> anyhow::Result<()> {
+        let (png, svg) = pepper_report::figures::render(fig)?;
+        files.push((format!("{stem}.png"), png));
+        files.push((format!("{stem}.svg"), svg.into_bytes()));
+        Ok(())
     };
+    let frames_of = |v: &[f64]| -> Vec<(f64, f64)> { v.iter().enumerate().map(|(i, y)| (i as f64, *y)).collect() };
     let obs_x: Vec<f64> = tracks[0].iter().map(|p| p[0]).collect();
-    let mut filtered_x = Vec::new();
-    for (q, _, _) in PAPER_TABLE5 {
+    let mut panels = Vec::new();
+    for (i, (q, _, _)) in PAPER_TABLE5.iter().enumerate() {
         let f = kalman_filtered(
             &tracks[0],
-            &(nalgebra::Matrix4::identity() * q),
+            &(nalgebra::Matrix4::identity() * *q),
             &(nalgebra::Matrix2::identity() * 10.0),
         );
-        filtered_x.push(f.iter().map(|p| p[0]).collect::<Vec<f64>>());
+        let fx: Vec<f64> = f.iter().map(|p| p[0]).collect();
+        panels.push(Panel {
+            note: format!("q = {q}"),
+            y_label: "x (px)".into(),
+            series: vec![
+                Curve { name: "observed".into(), points: frames_of(&obs_x), look: LineLook::Observed },
+                Curve { name: format!("Kalman, Q = {q} I4"), points: frames_of(&fx), look: LineLook::Line(i) },
+            ],
+        });
     }
-    let panels: Vec<Vec<Series<'_>>> = filtered_x
-        .iter()
-        .enumerate()
-        .map(|(i, f)| {
-            vec![
-                Series {
-                    values: &obs_x,
-                    rgb: GRAY,
-                },
-                Series {
-                    values: f,
-                    rgb: COLOURS[i],
-                },
-            ]
-        })
-        .collect();
-    files.push(("figure10.png".into(), png(render(&panels, 720, 120))?));
+    let fig10 = LinePanels {
+        title: "Figure 10: Kalman filter under different process noise (R = 10 I2)".into(),
+        x_label: "frame".into(),
+        panels,
+        panel_height_px: 130,
+        width_px: 860,
+    };
+    figure("figure10", &fig10, &mut files)?;
     let long = breeze_track_frames(0, 300);
     let f11 = kalman_filtered(
         &long,
         &(nalgebra::Matrix4::identity() * 0.01),
         &nalgebra::Matrix2::identity(),
     );
-    let (ox, oy): (Vec<f64>, Vec<f64>) = long.iter().map(|p| (p[0], p[1])).unzip();
-    let (fx, fy): (Vec<f64>, Vec<f64>) = f11.iter().map(|p| (p[0], p[1])).unzip();
-    let panels = vec![
-        vec![
-            Series {
-                values: &ox,
-                rgb: GRAY,
-            },
-            Series {
-                values: &fx,
-                rgb: COLOURS[1],
-            },
-        ],
-        vec![
-            Series {
-                values: &oy,
-                rgb: GRAY,
-            },
-            Series {
-                values: &fy,
-                rgb: COLOURS[1],
-            },
-        ],
-    ];
-    files.push(("figure11.png".into(), png(render(&panels, 720, 160))?));
+    let axis = |v: &[[f64; 2]], k: usize| -> Vec<f64> { v.iter().map(|p| p[k]).collect() };
+    let fig11 = LinePanels {
+        title: "Figure 11: observed and Kalman-filtered track (Q = 0.01 I4, R = I2)".into(),
+        x_label: "frame".into(),
+        panels: ["x (px)", "y (px)"]
+            .iter()
+            .enumerate()
+            .map(|(k, label)| Panel {
+                note: String::new(),
+                y_label: (*label).into(),
+                series: vec![
+                    Curve { name: "observed".into(), points: frames_of(&axis(&long, k)), look: LineLook::Observed },
+                    Curve { name: "Kalman-filtered".into(), points: frames_of(&axis(&f11, k)), look: LineLook::Line(1) },
+                ],
+            })
+            .collect(),
+        panel_height_px: 190,
+        width_px: 860,
+    };
+    figure("figure11", &fig11, &mut files)?;
     writeln!(
         md,
-        "\n![Figure 10](figure10.png)\n\n*Figure 10 (`figure10.png`)*: the x coordinate of the 60-frame \
-         track (gray) and its Kalman estimate for q = 0.001, 0.01, 0.1, 1, 10 (top to bottom; R = 10 \
-         I2), each panel scaled to its data.\n\n![Figure 11](figure11.png)\n\n*Figure 11 \
-         (`figure11.png`)*: x (top) and y (bottom) over 300 frames, observed (gray) and filtered with \
-         Q = 0.01 I4, R = I2 (red)."
+        "\n![Figure 10](figure10.png)\n\n*Figure 10 (`figure10.png`, `figure10.svg`)*: the image-plane x \
+         coordinate of the 60-frame track (grey) and its Kalman estimate for q = 0.001, 0.01, 0.1, 1, 10 \
+         (top to bottom; R = 10 I2), against the frame number.\n\n![Figure 11](figure11.png)\n\n*Figure 11 \
+         (`figure11.png`, `figure11.svg`)*: x (top) and y (bottom) in image pixels over 300 frames, \
+         observed (grey) and filtered with Q = 0.01 I4, R = I2."
     )?;
 
     // The 3D stage.
