@@ -85,7 +85,7 @@ pub fn run_sim_command(cmd: SimCommand) -> Result<()> {
             seed,
             format,
         } => {
-            let summary = write_dataset(&out, images, seed, format, &mut progress_to_stderr)?;
+            let summary = write_dataset(&out, images, seed, format, &mut progress_bar())?;
             eprintln!(
                 "dataset: {} images in {}, {} labels; {:?}",
                 summary.images,
@@ -105,7 +105,7 @@ pub fn run_sim_command(cmd: SimCommand) -> Result<()> {
             let cfg = load_config(config.as_deref(), seed)?;
             let mut cfg = cfg;
             cfg.sim.gusts |= gusts;
-            write_sequence(&out, frames, &cfg, &mut progress_to_stderr)?;
+            write_sequence(&out, frames, &cfg, &mut progress_bar())?;
             eprintln!("sequence: {frames} frames in {}", out.display());
             Ok(())
         }
@@ -127,9 +127,18 @@ pub fn run_sim_command(cmd: SimCommand) -> Result<()> {
     }
 }
 
-fn progress_to_stderr(done: u32, total: u32, what: &str) {
-    if done.is_multiple_of(50) || done == total {
-        eprintln!("{what}: {done}/{total}");
+/// A progress bar (plain lines when stderr is not a terminal), made at the first report, when
+/// the total is known; finished at the last.
+fn progress_bar() -> impl FnMut(u32, u32, &str) {
+    let mut bar: Option<pepper_report::Progress> = None;
+    let mut shown = 0u32;
+    move |done, total, what| {
+        let b = bar.get_or_insert_with(|| pepper_report::Progress::new(what, Some(u64::from(total))));
+        b.inc(u64::from(done.saturating_sub(shown)));
+        shown = done;
+        if done >= total {
+            b.finish();
+        }
     }
 }
 
