@@ -5,6 +5,7 @@ pub mod chaos;
 pub mod child;
 pub mod detect;
 pub mod eval_harvest;
+pub mod figures;
 pub mod observe;
 pub mod operator;
 pub mod safety;

@@ -89,6 +89,9 @@ enum Command {
         finish_timeout_s: u64,
         #[arg(long)]
         json: bool,
+        /// Write the restart and arm-stop histograms (PNG and SVG) into this folder.
+        #[arg(long)]
+        figures: Option<PathBuf>,
     },
     /// Configuration tools.
     Config {
@@ -136,6 +139,11 @@ enum EvalCommand {
     Tracking(pepper_tracking::EvalTrackingArgs),
     /// Whole closed-loop harvests through every process: Table 7, Figure 17 and ablations.
     Harvest(EvalHarvestArgs),
+    /// Redraw the figures (PNG and SVG) of an `eval harvest` report folder from its report.json.
+    Figures {
+        /// The report folder (with report.json).
+        dir: PathBuf,
+    },
 }
 
 #[derive(clap::Args)]
@@ -218,6 +226,13 @@ fn main() -> ExitCode {
         Command::Eval {
             command: EvalCommand::Tracking(args),
         } => tool(pepper_tracking::run_eval_tracking(&args)),
+        Command::Eval {
+            command: EvalCommand::Figures { dir },
+        } => tool(pepper_supervisor::figures::from_report(&dir).map(|written| {
+            for w in written {
+                eprintln!("figure {} and {}", w.png.display(), w.svg.display());
+            }
+        })),
         Command::Eval {
             command: EvalCommand::Harvest(a),
         } => {
@@ -312,6 +327,7 @@ fn main() -> ExitCode {
             recover_timeout_s,
             finish_timeout_s,
             json,
+            figures,
         } => {
             let Some(cfg) = load_config(&config) else {
                 return ExitCode::from(2);
@@ -331,6 +347,12 @@ fn main() -> ExitCode {
                         println!("{}", report.json());
                     } else {
                         report.print();
+                    }
+                    if let Some(dir) = &figures {
+                        match pepper_supervisor::figures::chaos(dir, &report) {
+                            Ok(w) => w.iter().for_each(|f| eprintln!("figure {}", f.png.display())),
+                            Err(e) => eprintln!("chaos figures not written: {e}"),
+                        }
                     }
                     let bad = report.not_recovered() > 0
                         || report.duplicate_picks.unwrap_or(0) > 0
@@ -370,8 +392,6 @@ fn main() -> ExitCode {
                 }
                 None => None,
             };
-            // The operator page runs beside the supervision loop; it stops when `pepper run` ends.
-            let _page = pepper_supervisor::operator::start(&cfg);
             match run(
                 &cfg,
                 &RunOptions {
