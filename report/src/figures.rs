@@ -50,8 +50,8 @@ fn drawing<E: std::error::Error + Send + Sync>(e: DrawingAreaErrorKind<E>) -> St
     e.to_string()
 }
 
-/// Renders the figure to `<stem>.png` and `<stem>.svg`.
-pub fn write(stem: &Path, figure: &impl Figure) -> Result<Written, FigureError> {
+/// Renders the figure: PNG bytes and SVG text.
+pub fn render(figure: &impl Figure) -> Result<(Vec<u8>, String), FigureError> {
     ensure_registered();
     let (w, h) = figure.size();
     let err = |reason: String| FigureError::Draw {
@@ -71,6 +71,16 @@ pub fn write(stem: &Path, figure: &impl Figure) -> Result<Written, FigureError> 
         figure.draw(&root).map_err(err)?;
         root.present().map_err(drawing).map_err(err)?;
     }
+    let img = image::RgbImage::from_raw(w, h, rgb).ok_or_else(|| err("bitmap size".into()))?;
+    let mut png = std::io::Cursor::new(Vec::new());
+    img.write_to(&mut png, image::ImageFormat::Png)
+        .map_err(|e| err(format!("PNG encoding: {e}")))?;
+    Ok((png.into_inner(), svg))
+}
+
+/// Renders the figure to `<stem>.png` and `<stem>.svg`.
+pub fn write(stem: &Path, figure: &impl Figure) -> Result<Written, FigureError> {
+    let (png_bytes, svg) = render(figure)?;
     let png = stem.with_extension("png");
     let svg_path = stem.with_extension("svg");
     if let Some(dir) = stem.parent().filter(|d| !d.as_os_str().is_empty()) {
@@ -79,15 +89,12 @@ pub fn write(stem: &Path, figure: &impl Figure) -> Result<Written, FigureError> 
             source,
         })?;
     }
-    let img = image::RgbImage::from_raw(w, h, rgb).ok_or_else(|| err("bitmap size".into()))?;
-    img.save(&png).map_err(|e| FigureError::Io {
-        path: png.clone(),
-        source: std::io::Error::other(e.to_string()),
-    })?;
-    std::fs::write(&svg_path, svg).map_err(|source| FigureError::Io {
-        path: svg_path.clone(),
-        source,
-    })?;
+    for (path, bytes) in [(&png, png_bytes.as_slice()), (&svg_path, svg.as_bytes())] {
+        std::fs::write(path, bytes).map_err(|source| FigureError::Io {
+            path: path.clone(),
+            source,
+        })?;
+    }
     Ok(Written { png, svg: svg_path })
 }
 
