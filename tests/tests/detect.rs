@@ -4,7 +4,7 @@
 //! failing clearly while the other images still get their labels.
 
 use pepper_inference::score::{parse_labels, score_label_dirs};
-use pepper_integration_tests::*;
+use pepper_test_fixture::*;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 

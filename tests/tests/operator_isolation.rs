@@ -4,7 +4,7 @@
 //! for it, the supervisor keeps publishing its status while the page is frozen, and the harvest
 //! goes on to the end of the field.
 
-use pepper_integration_tests::*;
+use pepper_test_fixture::*;
 use std::io::{Read, Write};
 use std::net::TcpStream;
 use std::time::{Duration, Instant};
@@ -54,20 +54,19 @@ fn stage_state(status: &serde_json::Value, stage: &str) -> String {
 fn killing_freezing_and_flooding_the_page_never_touches_the_harvest() {
     let ns = unique_namespace("opisolation");
     let dir = fresh_temp_dir("opisolation");
-    let mut cfg = shipped_sim_config(&ns, &dir);
-    let set = set_config_key;
-    set(&mut cfg, "sim", "plants", 1i64.into());
-    set(&mut cfg, "sim", "plants_per_row", 1i64.into());
-    set(&mut cfg, "sim", "min_fruit_per_plant", 4i64.into());
-    set(&mut cfg, "sim", "max_fruit_per_plant", 4i64.into());
-    set(&mut cfg, "sim", "time_scale", 8.0.into());
-    set(&mut cfg, "supervisor", "startup_timeout_ms", 60_000i64.into());
-    set(&mut cfg, "operator", "enabled", true.into());
-    set(&mut cfg, "operator", "address", "127.0.0.1:0".into());
-    set(&mut cfg, "operator", "token", TOKEN.into());
-    let stages = cfg["supervisor"]["stages"].as_array().cloned().unwrap_or_default();
+    let mut cfg = ShippedConfig::with_namespace(&ns, &dir);
+    cfg.set("sim", "plants", 1i64)
+        .set("sim", "plants_per_row", 1i64)
+        .set("sim", "min_fruit_per_plant", 4i64)
+        .set("sim", "max_fruit_per_plant", 4i64)
+        .set("sim", "time_scale", 8.0)
+        .set("supervisor", "startup_timeout_ms", 60_000i64)
+        .set("operator", "enabled", true)
+        .set("operator", "address", "127.0.0.1:0")
+        .set("operator", "token", TOKEN);
+    let stages = cfg.table["supervisor"]["stages"].as_array().cloned().unwrap_or_default();
     assert!(stages.iter().any(|s| s.as_str() == Some("operator")), "sim.toml runs the page as a stage");
-    let cfg_path = write_config("opisolation", &toml::to_string(&cfg).expect("toml"));
+    let cfg_path = cfg.write_in(&dir);
     let cfg_s = cfg_path.display().to_string();
     let mut run = Spawned::new(&bin_dir().join("pepper"), &["run", "--config", &cfg_s], &repo_root());
     let started = run.wait_for("the page started", GENEROUS, |l| l.contains("started operator (pid"));
@@ -78,7 +77,7 @@ fn killing_freezing_and_flooding_the_page_never_touches_the_harvest() {
     run.wait_for("the first pick", Duration::from_secs(300), |l| l.contains("[planning]") && l.contains("pick request"));
 
     // kill -9: restarted with a new pid, serving again; no safe stop for it.
-    nix::sys::signal::kill(nix::unistd::Pid::from_raw(pid1), nix::sys::signal::Signal::SIGKILL).expect("kill");
+    kill_pid(pid1, nix::sys::signal::Signal::SIGKILL);
     run.wait_for("the death noticed", GENEROUS, |l| l.contains(&format!("operator (pid {pid1}) failed")));
     let restarted = run.wait_for("the page restarted", GENEROUS, |l| l.contains("started operator (pid"));
     let pid2 = started_pid(&restarted).expect("pid");
@@ -112,7 +111,7 @@ fn killing_freezing_and_flooding_the_page_never_touches_the_harvest() {
     assert_eq!(run.seen.iter().filter(|l| l.contains("operator: SafeStop")).count(), 0, "no refused action acted");
 
     // SIGSTOP: the heartbeat deadline catches it; the supervisor's status keeps coming meanwhile.
-    nix::sys::signal::kill(nix::unistd::Pid::from_raw(pid2), nix::sys::signal::Signal::SIGSTOP).expect("stop");
+    kill_pid(pid2, nix::sys::signal::Signal::SIGSTOP);
     let frozen_at = Instant::now();
     let frozen = status(&cfg_s);
     assert_eq!(frozen["all_healthy"], serde_json::json!(true), "the pipeline is healthy while the page is frozen: {frozen}");
