@@ -255,9 +255,9 @@ fn picks_depth_first_one_at_a_time_and_survives_sigkill() {
                 .expect("earlier attempt logged");
             assert!(
                 row.1.is_some(),
-                "request {:#x} sent before {:#x} was committed",
-                req.request_id,
-                earlier.request_id
+                "request {} sent before {} was committed",
+                pepper_shared_types::PickId(req.request_id),
+                pepper_shared_types::PickId(earlier.request_id)
             );
         }
         let row = log
@@ -405,7 +405,7 @@ fn a_missing_or_lost_hwio_server_holds_picking_and_aborts_the_lost_pick() {
         .expect("respond");
     drop(second);
     planning.wait_for("the committed outcome", GENEROUS, |l| {
-        l.contains(&format!("pick {:#x}", req2.request_id)) && l.contains("success")
+        l.contains(&format!("pick {}", pepper_shared_types::PickId(req2.request_id))) && l.contains("success")
     });
     let log = attempts(&db);
     assert_eq!(log.len(), 2);

@@ -8,7 +8,7 @@ use pepper_shared_types::ipc::{create_node, MessagePublisher, MessageSubscriber,
 use pepper_shared_types::stage::{init_stage_logging, StageRuntime};
 use pepper_shared_types::time::monotonic_ns;
 use pepper_shared_types::{
-    ArmState, PickOutcome, PickRequest, PickResult, SafetyCommand, SafetyCommandKind, StageId,
+    ArmState, PickId, PickOutcome, PickRequest, PickResult, SafetyCommand, SafetyCommandKind, StageId,
 };
 use std::time::{Duration, Instant};
 
@@ -89,7 +89,7 @@ fn run(config: &pepper_config::Config) -> anyhow::Result<()> {
             match hw.submit(req) {
                 Ok(()) => in_flight = Some((active, Instant::now())),
                 Err(why) => {
-                    log::info!("pick {} refused: {why}", req.request_id);
+                    log::info!("pick {} refused: {why}", PickId(req.request_id));
                     server.respond(&active, &refusal(&req, &why.to_string()))?;
                     outcome_counts[PickOutcome::Refused as usize] += 1;
                 }
@@ -108,11 +108,11 @@ fn run(config: &pepper_config::Config) -> anyhow::Result<()> {
                                 u64::try_from(started.elapsed().as_nanos()).unwrap_or(u64::MAX),
                             );
                             if let Err(e) = server.respond(&active, &msg) {
-                                log::warn!("pick {}: result not delivered: {e}", request.request_id);
+                                log::warn!("pick {}: result not delivered: {e}", PickId(request.request_id));
                             }
                             runtime.count_out();
                         }
-                        None => log::warn!("pick {} finished with nobody waiting", request.request_id),
+                        None => log::warn!("pick {} finished with nobody waiting", PickId(request.request_id)),
                     }
                 }
                 Event::Stopped(Ok(())) => log::info!("safe state: arm stopped, end-effector stopped"),

@@ -11,7 +11,7 @@ use crate::planner::{PlannerError, PlannerState, Settlement};
 use crate::session::{PlanningSession, SessionError, SessionStep};
 use bytemuck::Zeroable;
 use pepper_shared_types::{
-    ArmState, PickOutcome, PickRequest, PickResult, RejectReason, TrackList, FORMAT_VERSION,
+    ArmState, PickId, PickOutcome, PickRequest, PickResult, RejectReason, TrackList, FORMAT_VERSION,
 };
 
 /// Which run a starting planning process works on (docs/planning.md, "Runs"): `--new-run`
@@ -285,8 +285,9 @@ impl<P> PlanningDriver<P> {
             match response {
                 Ok(Some(r)) if r.request_id != request.request_id => {
                     self.events.push(DriverEvent::Unexpected(format!(
-                        "result for request {:#x} while {:#x} is in flight",
-                        r.request_id, request.request_id
+                        "result for request {} while {} is in flight",
+                        PickId(r.request_id),
+                        PickId(request.request_id)
                     )));
                 }
                 Ok(Some(r)) => match r.validate() {

@@ -11,7 +11,7 @@ use pepper_planning::session::PlanningSession;
 use pepper_shared_types::ipc::{create_node, MessageSubscriber, PendingRequest, RequestClient};
 use pepper_shared_types::stage::{init_stage_logging, StageRuntime, RESTARTS_ENV};
 use pepper_shared_types::time::monotonic_ns;
-use pepper_shared_types::{ArmState, PickRequest, PickResult, StageId, TrackList};
+use pepper_shared_types::{ArmState, PickId, PickRequest, PickResult, StageId, TrackId, TrackList};
 use std::time::Duration;
 
 #[derive(Parser)]
@@ -96,9 +96,9 @@ fn report(event: DriverEvent, runtime: &mut StageRuntime, service: &str, run_id:
             runtime.count_out();
             let [x, y, z] = r.target_base_mm;
             log::info!(
-                "pick request {:#x}: track {:#x} at base ({x:.1}, {y:.1}, {z:.1}) mm",
-                r.request_id,
-                r.track_id
+                "pick request {}: track {} at base ({x:.1}, {y:.1}, {z:.1}) mm",
+                PickId(r.request_id),
+                TrackId(r.track_id)
             );
         }
         DriverEvent::Settled(s) => {
@@ -106,9 +106,9 @@ fn report(event: DriverEvent, runtime: &mut StageRuntime, service: &str, run_id:
                 .freeze
                 .map_or(String::new(), |f| format!(", frozen ({})", f.reason.as_str()));
             log::info!(
-                "pick {:#x} track {:#x}: {} ({}); committed{freeze}",
-                s.request_id,
-                s.track_id,
+                "pick {} track {}: {} ({}); committed{freeze}",
+                PickId(s.request_id),
+                TrackId(s.track_id),
                 outcome_name(s.outcome),
                 s.reason
             );
@@ -185,7 +185,7 @@ fn run(config: &pepper_config::Config, new_run: bool) -> anyhow::Result<()> {
     }
     if let Some(r) = driver.in_flight() {
         // The next planning process closes it as aborted from the log.
-        log::warn!("stopping with pick {:#x} in flight", r.request_id);
+        log::warn!("stopping with pick {} in flight", PickId(r.request_id));
     }
     log::info!(
         "termination requested: {} pick(s) sent, {} outcome(s) committed",

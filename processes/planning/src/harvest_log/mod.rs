@@ -69,7 +69,7 @@ pub enum LogError {
     NoSuchRun { path: PathBuf, run_id: i64 },
     #[error("{}: the log holds no runs", path.display())]
     NoRuns { path: PathBuf },
-    #[error("{}: attempt with request id {request_id:#x} was never recorded", path.display())]
+    #[error("{}: attempt with request id {} was never recorded", path.display(), pepper_shared_types::PickId(*request_id))]
     UnknownAttempt { path: PathBuf, request_id: u64 },
     #[error("{}: {column} holds an unknown value {value:?}", path.display())]
     BadValue {

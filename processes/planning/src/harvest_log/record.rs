@@ -443,7 +443,7 @@ mod tests {
             assert_eq!(
                 have.get(id),
                 Some(&Some("failed".to_string())),
-                "request {id:#x} lost"
+                "request {} lost", pepper_shared_types::PickId(*id)
             );
         }
         let frozen: usize = log

@@ -67,9 +67,9 @@ pub enum PlannerError {
         what: &'static str,
         reason: RejectReason,
     },
-    #[error("pick result for request {got:#x} does not match: {expected}")]
+    #[error("pick result for request {} does not match: {expected}", pepper_shared_types::PickId(*got))]
     UnexpectedResult { got: u64, expected: String },
-    #[error("commit acknowledged for request {got:#x} does not match: {expected}")]
+    #[error("commit acknowledged for request {} does not match: {expected}", pepper_shared_types::PickId(*got))]
     UnexpectedCommit { got: u64, expected: String },
 }
 
