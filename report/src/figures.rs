@@ -116,7 +116,9 @@ pub fn tick(v: &f64) -> String {
 fn padded_range(values: impl Iterator<Item = f64>, zero_based: bool) -> (f64, f64) {
     let (mut lo, mut hi) = values
         .filter(|v| v.is_finite())
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| (a.min(v), b.max(v)));
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| {
+            (a.min(v), b.max(v))
+        });
     if !lo.is_finite() {
         return (0.0, 1.0);
     }
@@ -156,7 +158,11 @@ impl Figure for GroupedBars {
     fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Result<(), String> {
         let n_cat = self.categories.len().max(1);
         let y_top = self.y_max.unwrap_or_else(|| {
-            padded_range(self.groups.iter().flat_map(|g| g.1.iter().flatten().copied()), true).1
+            padded_range(
+                self.groups.iter().flat_map(|g| g.1.iter().flatten().copied()),
+                true,
+            )
+            .1
         });
         let mut chart = ChartBuilder::on(root)
             .caption(&self.title, font(20))
@@ -201,7 +207,10 @@ impl Figure for GroupedBars {
             let bars = values.iter().enumerate().filter_map(|(ci, v)| {
                 let v = (*v)?;
                 let x0 = ci as f64 + 0.1 + gi as f64 * slot;
-                Some(Rectangle::new([(x0, 0.0), (x0 + slot * 0.92, v.clamp(0.0, y_top))], colour.filled()))
+                Some(Rectangle::new(
+                    [(x0, 0.0), (x0 + slot * 0.92, v.clamp(0.0, y_top))],
+                    colour.filled(),
+                ))
             });
             chart
                 .draw_series(bars)
@@ -245,7 +254,13 @@ impl Figure for StackedBars {
             .map(|b| {
                 self.components
                     .iter()
-                    .map(|c| c.1.get(b).copied().filter(|v| v.is_finite()).unwrap_or(0.0).max(0.0))
+                    .map(|c| {
+                        c.1.get(b)
+                            .copied()
+                            .filter(|v| v.is_finite())
+                            .unwrap_or(0.0)
+                            .max(0.0)
+                    })
                     .sum()
             })
             .collect();
@@ -284,8 +299,16 @@ impl Figure for StackedBars {
             let colour = PALETTE[ci % PALETTE.len()];
             let rects: Vec<_> = (0..n)
                 .map(|b| {
-                    let v = values.get(b).copied().filter(|v| v.is_finite()).unwrap_or(0.0).max(0.0);
-                    let r = Rectangle::new([(b as f64 + 0.2, base[b]), (b as f64 + 0.8, base[b] + v)], colour.filled());
+                    let v = values
+                        .get(b)
+                        .copied()
+                        .filter(|v| v.is_finite())
+                        .unwrap_or(0.0)
+                        .max(0.0);
+                    let r = Rectangle::new(
+                        [(b as f64 + 0.2, base[b]), (b as f64 + 0.8, base[b] + v)],
+                        colour.filled(),
+                    );
                     base[b] += v;
                     r
                 })
@@ -298,9 +321,11 @@ impl Figure for StackedBars {
         }
         // The total above each bar.
         chart
-            .draw_series(totals.iter().enumerate().map(|(b, t)| {
-                Text::new(format!("{t:.1}"), (b as f64 + 0.42, t + y_top * 0.05), font(14))
-            }))
+            .draw_series(
+                totals.iter().enumerate().map(|(b, t)| {
+                    Text::new(format!("{t:.1}"), (b as f64 + 0.42, t + y_top * 0.05), font(14))
+                }),
+            )
             .map_err(drawing)?;
         chart
             .configure_series_labels()
@@ -351,7 +376,10 @@ pub struct LinePanels {
 
 impl Figure for LinePanels {
     fn size(&self) -> (u32, u32) {
-        (self.width_px, 40 + self.panel_height_px * self.panels.len().max(1) as u32 + 30)
+        (
+            self.width_px,
+            40 + self.panel_height_px * self.panels.len().max(1) as u32 + 30,
+        )
     }
     fn title(&self) -> &str {
         &self.title
@@ -369,9 +397,11 @@ impl Figure for LinePanels {
             .iter()
             .flat_map(|p| p.series.iter().flat_map(|s| s.points.iter().map(|p| p.0)));
         let (x_lo, x_hi) = {
-            let (lo, hi) = x_all.filter(|v| v.is_finite()).fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| {
-                (a.min(v), b.max(v))
-            });
+            let (lo, hi) = x_all
+                .filter(|v| v.is_finite())
+                .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| {
+                    (a.min(v), b.max(v))
+                });
             if lo.is_finite() && hi > lo {
                 (lo, hi)
             } else {
@@ -386,7 +416,10 @@ impl Figure for LinePanels {
                 let (a, b) = rest.split_vertically(each);
                 (a, Some(b))
             };
-            let (y_lo, y_hi) = padded_range(panel.series.iter().flat_map(|s| s.points.iter().map(|p| p.1)), false);
+            let (y_lo, y_hi) = padded_range(
+                panel.series.iter().flat_map(|s| s.points.iter().map(|p| p.1)),
+                false,
+            );
             let mut chart = ChartBuilder::on(&area)
                 .margin_left(8)
                 .margin_right(16)
@@ -420,12 +453,18 @@ impl Figure for LinePanels {
                     .draw_series(LineSeries::new(s.points.iter().copied(), style))
                     .map_err(drawing)?
                     .label(s.name.as_str())
-                    .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], legend_colour.stroke_width(2)));
+                    .legend(move |(x, y)| {
+                        PathElement::new(vec![(x, y), (x + 18, y)], legend_colour.stroke_width(2))
+                    });
             }
             if !panel.note.is_empty() {
                 chart
                     .plotting_area()
-                    .draw(&Text::new(panel.note.clone(), (x_lo + (x_hi - x_lo) * 0.01, y_hi - (y_hi - y_lo) * 0.04), font(14)))
+                    .draw(&Text::new(
+                        panel.note.clone(),
+                        (x_lo + (x_hi - x_lo) * 0.01, y_hi - (y_hi - y_lo) * 0.04),
+                        font(14),
+                    ))
                     .map_err(drawing)?;
             }
             if !panel.series.is_empty() {
@@ -491,7 +530,11 @@ impl Figure for Histogram {
             .chain(self.markers.iter().map(|m| m.1));
         let (lo, hi) = padded_range(all, true);
         let bins = self.bins.max(1);
-        let counts: Vec<Vec<u32>> = self.samples.iter().map(|s| bin_counts(&s.1, lo, hi, bins)).collect();
+        let counts: Vec<Vec<u32>> = self
+            .samples
+            .iter()
+            .map(|s| bin_counts(&s.1, lo, hi, bins))
+            .collect();
         let top = counts.iter().flatten().copied().max().unwrap_or(0).max(1) as f64 * 1.3;
         let mut chart = ChartBuilder::on(root)
             .caption(&self.title, font(20))
@@ -522,13 +565,22 @@ impl Figure for Histogram {
                 .draw_series(rects)
                 .map_err(drawing)?
                 .label(format!("{name} (n = {})", c.iter().sum::<u32>()))
-                .legend(move |(x, y)| Rectangle::new([(x, y - 6), (x + 14, y + 6)], colour.mix(0.55).filled()));
+                .legend(move |(x, y)| {
+                    Rectangle::new([(x, y - 6), (x + 14, y + 6)], colour.mix(0.55).filled())
+                });
         }
         for (mi, (name, x)) in self.markers.iter().enumerate() {
-            let colour = if mi == 0 { BLACK } else { PALETTE[(mi + 3) % PALETTE.len()] };
+            let colour = if mi == 0 {
+                BLACK
+            } else {
+                PALETTE[(mi + 3) % PALETTE.len()]
+            };
             let style = colour.stroke_width(2);
             chart
-                .draw_series(std::iter::once(PathElement::new(vec![(*x, 0.0), (*x, top)], style)))
+                .draw_series(std::iter::once(PathElement::new(
+                    vec![(*x, 0.0), (*x, top)],
+                    style,
+                )))
                 .map_err(drawing)?
                 .label(name.as_str())
                 .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], style));
@@ -575,7 +627,11 @@ mod tests {
     fn png_is_drawn(w: &Written) {
         let img = image::open(&w.png).expect("png").to_rgb8();
         let non_white = img.pixels().filter(|p| p.0 != [255, 255, 255]).count();
-        assert!(non_white > 1000, "{} has only {non_white} drawn pixels", w.png.display());
+        assert!(
+            non_white > 1000,
+            "{} has only {non_white} drawn pixels",
+            w.png.display()
+        );
         // Text drawn with the embedded font leaves anti-aliased grey pixels (not only the
         // palette's colours and black).
         let greys = img
@@ -593,8 +649,14 @@ mod tests {
             y_label: "success (%)".into(),
             categories: vec!["none".into(), "light".into(), "moderate".into(), "heavy".into()],
             groups: vec![
-                ("paper (Table 7)".into(), vec![Some(90.0), Some(80.0), Some(70.0), Some(40.0)]),
-                ("this system".into(), vec![Some(95.0), None, Some(50.0), Some(10.0)]),
+                (
+                    "paper (Table 7)".into(),
+                    vec![Some(90.0), Some(80.0), Some(70.0), Some(40.0)],
+                ),
+                (
+                    "this system".into(),
+                    vec![Some(95.0), None, Some(50.0), Some(10.0)],
+                ),
             ],
             y_max: Some(100.0),
             paper_groups: vec![0],
@@ -602,8 +664,20 @@ mod tests {
         let w = write(&tmp("bars"), &f).expect("write");
         let svg = svg_text(&w);
         let t = texts(&svg);
-        for text in ["Harvest success by occlusion level", "occlusion level", "success (%)", "moderate", "paper (Table 7)", "this system", "100", "0"] {
-            assert!(t.iter().any(|s| s == text), "{text} missing from the SVG's text: {t:?}");
+        for text in [
+            "Harvest success by occlusion level",
+            "occlusion level",
+            "success (%)",
+            "moderate",
+            "paper (Table 7)",
+            "this system",
+            "100",
+            "0",
+        ] {
+            assert!(
+                t.iter().any(|s| s == text),
+                "{text} missing from the SVG's text: {t:?}"
+            );
         }
         png_is_drawn(&w);
     }
@@ -615,10 +689,21 @@ mod tests {
             x_label: "system".into(),
             y_label: "time (s)".into(),
             bars: vec!["paper".into(), "ours".into()],
-            components: vec![("to the pre-picking point".into(), vec![3.0, 2.5]), ("cutting".into(), vec![2.0, 1.0])],
+            components: vec![
+                ("to the pre-picking point".into(), vec![3.0, 2.5]),
+                ("cutting".into(), vec![2.0, 1.0]),
+            ],
         };
         let svg = svg_text(&write(&tmp("stacked"), &s).expect("write"));
-        for t in ["time (s)", "to the pre-picking point", "cutting", "paper", "ours", "5.0", "3.5"] {
+        for t in [
+            "time (s)",
+            "to the pre-picking point",
+            "cutting",
+            "paper",
+            "ours",
+            "5.0",
+            "3.5",
+        ] {
             assert!(svg.contains(t), "{t} missing");
         }
         let l = LinePanels {
@@ -629,11 +714,23 @@ mod tests {
                     note: "q = 0.01".into(),
                     y_label: "x (mm)".into(),
                     series: vec![
-                        Curve { name: "observed".into(), points: (0..10).map(|i| (i as f64, (i * i) as f64)).collect(), look: LineLook::Observed },
-                        Curve { name: "filtered".into(), points: (0..10).map(|i| (i as f64, (i * 9) as f64)).collect(), look: LineLook::Line(1) },
+                        Curve {
+                            name: "observed".into(),
+                            points: (0..10).map(|i| (i as f64, (i * i) as f64)).collect(),
+                            look: LineLook::Observed,
+                        },
+                        Curve {
+                            name: "filtered".into(),
+                            points: (0..10).map(|i| (i as f64, (i * 9) as f64)).collect(),
+                            look: LineLook::Line(1),
+                        },
                     ],
                 },
-                Panel { note: String::new(), y_label: "y (mm)".into(), series: vec![] },
+                Panel {
+                    note: String::new(),
+                    y_label: "y (mm)".into(),
+                    series: vec![],
+                },
             ],
             panel_height_px: 150,
             width_px: 720,
@@ -653,14 +750,22 @@ mod tests {
             markers: vec![("target 100 ms".into(), 100.0)],
         };
         let svg = svg_text(&write(&tmp("hist"), &h).expect("write"));
-        for t in ["restart time (ms)", "restarts", "capture (n = 4)", "target 100 ms"] {
+        for t in [
+            "restart time (ms)",
+            "restarts",
+            "capture (n = 4)",
+            "target 100 ms",
+        ] {
             assert!(svg.contains(t), "{t} missing");
         }
     }
 
     #[test]
     fn bins_count_every_finite_sample_once() {
-        assert_eq!(bin_counts(&[0.0, 0.5, 1.0, 9.99, 10.0, f64::NAN], 0.0, 10.0, 10), vec![2, 1, 0, 0, 0, 0, 0, 0, 0, 2]);
+        assert_eq!(
+            bin_counts(&[0.0, 0.5, 1.0, 9.99, 10.0, f64::NAN], 0.0, 10.0, 10),
+            vec![2, 1, 0, 0, 0, 0, 0, 0, 0, 2]
+        );
         assert_eq!(bin_counts(&[-5.0, 50.0], 0.0, 10.0, 2), vec![1, 1]);
     }
 }

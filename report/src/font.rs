@@ -12,7 +12,11 @@ pub const FAMILY: &str = "sans-serif";
 pub fn ensure_registered() -> bool {
     static DONE: OnceLock<bool> = OnceLock::new();
     *DONE.get_or_init(|| {
-        plotters::style::register_font(FAMILY, plotters::style::FontStyle::Normal, dejavu::sans::regular())
-            .is_ok()
+        plotters::style::register_font(
+            FAMILY,
+            plotters::style::FontStyle::Normal,
+            dejavu::sans::regular(),
+        )
+        .is_ok()
     })
 }

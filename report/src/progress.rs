@@ -68,7 +68,9 @@ impl Progress {
                     }
                     None => {
                         let b = ProgressBar::new_spinner();
-                        if let Ok(style) = ProgressStyle::with_template("{prefix} {spinner} {pos} {elapsed_precise} {msg}") {
+                        if let Ok(style) =
+                            ProgressStyle::with_template("{prefix} {spinner} {pos} {elapsed_precise} {msg}")
+                        {
                             b.set_style(style);
                         }
                         b.enable_steady_tick(Duration::from_millis(200));
@@ -213,7 +215,10 @@ mod tests {
         }
         let spinner = Progress::with_mode("frames", None, Mode::Lines);
         spinner.inc(3);
-        let line = spinner.plain.as_ref().map(|m| spinner.plain_line(&m.lock().expect("lock")));
+        let line = spinner
+            .plain
+            .as_ref()
+            .map(|m| spinner.plain_line(&m.lock().expect("lock")));
         assert!(line.expect("plain").starts_with("frames: 3,"));
     }
 }

@@ -35,7 +35,11 @@ pub fn write_frame(
     if rgb8.len() != width as usize * height as usize * 3 {
         return Err(io::Error::new(
             io::ErrorKind::InvalidInput,
-            format!("{width}x{height} RGB8 needs {} bytes, got {}", width as usize * height as usize * 3, rgb8.len()),
+            format!(
+                "{width}x{height} RGB8 needs {} bytes, got {}",
+                width as usize * height as usize * 3,
+                rgb8.len()
+            ),
         ));
     }
     let mut h = [0u8; HEADER_LEN];
@@ -57,7 +61,11 @@ pub fn read_frame(input: &mut impl Read) -> io::Result<Option<PipeFrame>> {
     while got < HEADER_LEN {
         match input.read(&mut h[got..]) {
             Ok(0) if got == 0 => return Ok(None),
-            Ok(0) => return Err(bad(format!("stream ends inside a frame header ({got} of {HEADER_LEN} bytes)"))),
+            Ok(0) => {
+                return Err(bad(format!(
+                    "stream ends inside a frame header ({got} of {HEADER_LEN} bytes)"
+                )))
+            }
             Ok(n) => got += n,
             Err(e) if e.kind() == io::ErrorKind::Interrupted => {}
             Err(e) => return Err(e),
@@ -73,7 +81,10 @@ pub fn read_frame(input: &mut impl Read) -> io::Result<Option<PipeFrame>> {
         return Err(bad("not a pepper frame stream (bad magic)".into()));
     }
     if u32_at(4) != FORMAT_VERSION {
-        return Err(bad(format!("frame stream format {} (this build reads {FORMAT_VERSION})", u32_at(4))));
+        return Err(bad(format!(
+            "frame stream format {} (this build reads {FORMAT_VERSION})",
+            u32_at(4)
+        )));
     }
     let (width, height) = (u32_at(8), u32_at(12));
     if width == 0 || height == 0 || width > MAX_SIDE_PX || height > MAX_SIDE_PX {

@@ -20,10 +20,14 @@ pub enum OperatorAction {
 
 impl OperatorAction {
     pub fn from_u32(v: u32) -> Option<Self> {
-        [Self::Start, Self::Pause, Self::Stop].into_iter().find(|a| *a as u32 == v)
+        [Self::Start, Self::Pause, Self::Stop]
+            .into_iter()
+            .find(|a| *a as u32 == v)
     }
     pub fn from_name(name: &str) -> Option<Self> {
-        [Self::Start, Self::Pause, Self::Stop].into_iter().find(|a| a.name() == name)
+        [Self::Start, Self::Pause, Self::Stop]
+            .into_iter()
+            .find(|a| a.name() == name)
     }
     pub fn name(self) -> &'static str {
         match self {

@@ -4,7 +4,9 @@
 //! `pepper-capture frames` over a pipe, so that only the capture binary links librealsense.
 
 use anyhow::{bail, Context};
-use pepper_inference::offline::{list_images, load_detector, read_rgb8, DetectSummary, OfflineDetector, OfflineOptions};
+use pepper_inference::offline::{
+    list_images, load_detector, read_rgb8, DetectSummary, OfflineDetector, OfflineOptions,
+};
 use pepper_report::Progress;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
@@ -109,20 +111,25 @@ pub fn run_detect(a: &DetectArgs) -> anyhow::Result<DetectOutcome> {
     }
     let ap = match &a.truth {
         Some(truth) => Some(
-            pepper_inference::score::score_label_dirs(truth, &a.out.join("labels")).map_err(anyhow::Error::msg)?,
+            pepper_inference::score::score_label_dirs(truth, &a.out.join("labels"))
+                .map_err(anyhow::Error::msg)?,
         ),
         None => None,
     };
     let summary = off.finish().map_err(anyhow::Error::msg)?;
     if let Some(r) = &ap {
         let path = a.out.join("ap50.json");
-        std::fs::write(&path, serde_json::to_string_pretty(r)? + "\n").with_context(|| format!("writing {}", path.display()))?;
+        std::fs::write(&path, serde_json::to_string_pretty(r)? + "\n")
+            .with_context(|| format!("writing {}", path.display()))?;
     }
     Ok(DetectOutcome { summary, ap })
 }
 
 fn stem_of(p: &Path) -> String {
-    p.file_stem().and_then(|s| s.to_str()).unwrap_or("image").to_string()
+    p.file_stem()
+        .and_then(|s| s.to_str())
+        .unwrap_or("image")
+        .to_string()
 }
 
 fn detect_files(off: &mut OfflineDetector, files: &[PathBuf]) {
@@ -149,9 +156,16 @@ fn detect_bag(off: &mut OfflineDetector, bag: &Path, max_frames: u64) -> anyhow:
     let bag_abs = std::fs::canonicalize(bag).with_context(|| format!("recording {}", bag.display()))?;
     let cfg_path = std::env::temp_dir().join(format!("pepper-detect-bag-{}.toml", std::process::id()));
     // TOML basic strings: escape backslashes and quotes of the path.
-    let quoted = bag_abs.display().to_string().replace('\\', "\\\\").replace('"', "\\\"");
-    std::fs::write(&cfg_path, format!("[camera]\nbackend = \"bag\"\nbag_path = \"{quoted}\"\n"))
-        .with_context(|| format!("writing {}", cfg_path.display()))?;
+    let quoted = bag_abs
+        .display()
+        .to_string()
+        .replace('\\', "\\\\")
+        .replace('"', "\\\"");
+    std::fs::write(
+        &cfg_path,
+        format!("[camera]\nbackend = \"bag\"\nbag_path = \"{quoted}\"\n"),
+    )
+    .with_context(|| format!("writing {}", cfg_path.display()))?;
     let mut child = Command::new(&capture)
         .arg("--config")
         .arg(&cfg_path)
@@ -172,7 +186,9 @@ fn detect_bag(off: &mut OfflineDetector, bag: &Path, max_frames: u64) -> anyhow:
                 Ok(Some(mut f)) => {
                     let name = format!("{stem}_{:06}", f.index);
                     let source = format!("{}#{}", bag.display(), f.index);
-                    let r = off.process(&source, &name, &mut f.rgb8, f.width, f.height).clone();
+                    let r = off
+                        .process(&source, &name, &mut f.rgb8, f.width, f.height)
+                        .clone();
                     if let Some(e) = &r.error {
                         progress.println(format!("{source}: {e}"));
                     }

@@ -14,7 +14,10 @@ pub fn table7(
     paper_success_pct: [f64; 4],
     variants: &[(String, [Option<f64>; 4])],
 ) -> Result<Written, FigureError> {
-    let mut groups = vec![("paper (Table 7)".to_string(), paper_success_pct.map(Some).to_vec())];
+    let mut groups = vec![(
+        "paper (Table 7)".to_string(),
+        paper_success_pct.map(Some).to_vec(),
+    )];
     groups.extend(variants.iter().map(|(name, v)| (name.clone(), v.to_vec())));
     write(
         &out.join("success-by-level"),
@@ -22,7 +25,10 @@ pub fn table7(
             title: "Table 7: harvesting success by occlusion level".into(),
             x_label: "occlusion level".into(),
             y_label: "harvesting success (%)".into(),
-            categories: crate::eval_harvest::LEVELS.iter().map(|s| s.to_string()).collect(),
+            categories: crate::eval_harvest::LEVELS
+                .iter()
+                .map(|s| s.to_string())
+                .collect(),
             groups,
             y_max: Some(100.0),
             paper_groups: vec![0],
@@ -40,7 +46,11 @@ pub fn figure17(
 ) -> Result<Written, FigureError> {
     let mut bars = vec!["paper (Figure 17)".to_string()];
     bars.extend(variants.iter().map(|(n, _)| n.clone()));
-    let names = ["to the pre-picking point", "cutting and gripping", "depositing and returning"];
+    let names = [
+        "to the pre-picking point",
+        "cutting and gripping",
+        "depositing and returning",
+    ];
     let components = names
         .iter()
         .enumerate()
@@ -68,7 +78,8 @@ pub fn from_report(dir: &Path) -> anyhow::Result<Vec<Written>> {
     use anyhow::Context;
     let path = dir.join("report.json");
     let text = std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
-    let report: serde_json::Value = serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
+    let report: serde_json::Value =
+        serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
     let variants = report["variants"]
         .as_object()
         .ok_or_else(|| anyhow::anyhow!("{}: no variants", path.display()))?;
@@ -77,11 +88,23 @@ pub fn from_report(dir: &Path) -> anyhow::Result<Vec<Written>> {
     for (name, v) in variants {
         let level = |l: &str| v["table7"][l]["success_rate_pct"].as_f64();
         let levels = crate::eval_harvest::LEVELS;
-        success.push((name.clone(), [level(levels[0]), level(levels[1]), level(levels[2]), level(levels[3])]));
+        success.push((
+            name.clone(),
+            [
+                level(levels[0]),
+                level(levels[1]),
+                level(levels[2]),
+                level(levels[3]),
+            ],
+        ));
         let p50 = |k: &str| v["cycle_s"][k]["p50"].as_f64();
         phases.push((
             name.clone(),
-            [p50("to_pre_picking_point"), p50("cutting_gripping"), p50("depositing_returning")],
+            [
+                p50("to_pre_picking_point"),
+                p50("cutting_gripping"),
+                p50("depositing_returning"),
+            ],
         ));
     }
     let paper = crate::eval_harvest::PAPER_TABLE7;
@@ -118,7 +141,11 @@ pub fn chaos(out: &Path, report: &ChaosReport) -> Result<Vec<Written>, FigureErr
             },
         )?);
     }
-    let stops: Vec<f64> = report.stop_times().iter().map(|d| d.as_secs_f64() * 1e3).collect();
+    let stops: Vec<f64> = report
+        .stop_times()
+        .iter()
+        .map(|d| d.as_secs_f64() * 1e3)
+        .collect();
     if !stops.is_empty() {
         let sim_excluded = report.rounds.iter().any(|r| r.stage == StageId::Sim);
         written.push(write(
@@ -127,7 +154,11 @@ pub fn chaos(out: &Path, report: &ChaosReport) -> Result<Vec<Written>, FigureErr
                 title: format!(
                     "Arm stop after a blow (chaos seed {}{})",
                     report.seed,
-                    if sim_excluded { ", world kills left out" } else { "" }
+                    if sim_excluded {
+                        ", world kills left out"
+                    } else {
+                        ""
+                    }
                 ),
                 x_label: "kill to StopMotion at the controller (ms)".into(),
                 y_label: "blows".into(),
@@ -160,16 +191,38 @@ mod tests {
     #[test]
     fn table7_and_figure17_carry_the_papers_values_axes_and_legend() {
         let d = dir("t7");
-        let w = table7(&d, [82.85, 77.68, 57.39, 40.0], &[("baseline".into(), [Some(90.0), Some(75.0), None, Some(20.0)])])
-            .expect("table 7");
+        let w = table7(
+            &d,
+            [82.85, 77.68, 57.39, 40.0],
+            &[("baseline".into(), [Some(90.0), Some(75.0), None, Some(20.0)])],
+        )
+        .expect("table 7");
         let s = svg(&w);
-        for t in ["harvesting success (%)", "occlusion level", "paper (Table 7)", "baseline", "heavy"] {
+        for t in [
+            "harvesting success (%)",
+            "occlusion level",
+            "paper (Table 7)",
+            "baseline",
+            "heavy",
+        ] {
             assert!(s.contains(t), "{t} missing");
         }
         assert!(w.png.is_file());
-        let w = figure17(&d, [1.95, 2.35, 5.28], &[("baseline".into(), [Some(3.0), Some(1.5), Some(4.0)])]).expect("figure 17");
+        let w = figure17(
+            &d,
+            [1.95, 2.35, 5.28],
+            &[("baseline".into(), [Some(3.0), Some(1.5), Some(4.0)])],
+        )
+        .expect("figure 17");
         let s = svg(&w);
-        for t in ["time (s)", "paper (Figure 17)", "to the pre-picking point", "depositing and returning", "9.6", "8.5"] {
+        for t in [
+            "time (s)",
+            "paper (Figure 17)",
+            "to the pre-picking point",
+            "depositing and returning",
+            "9.6",
+            "8.5",
+        ] {
             assert!(s.contains(t), "{t} missing");
         }
     }
@@ -186,7 +239,11 @@ mod tests {
         std::fs::write(d.join("report.json"), v.to_string()).expect("write");
         let w = from_report(&d).expect("figures");
         assert_eq!(w.len(), 2);
-        assert!(svg(&w[0]).contains("baseline") && svg(&w[1]).contains("10.5"), "{}", svg(&w[1]));
+        assert!(
+            svg(&w[0]).contains("baseline") && svg(&w[1]).contains("10.5"),
+            "{}",
+            svg(&w[1])
+        );
         assert!(from_report(&dir("missing")).is_err());
     }
 
@@ -213,13 +270,24 @@ mod tests {
         let w = chaos(&dir("chaos"), &report).expect("chaos figures");
         assert_eq!(w.len(), 2);
         let s = svg(&w[0]);
-        for t in ["kill to healthy again (ms)", "capture (n = 2)", "hwio (n = 1)", "planning (n = 1)"] {
+        for t in [
+            "kill to healthy again (ms)",
+            "capture (n = 2)",
+            "hwio (n = 1)",
+            "planning (n = 1)",
+        ] {
             assert!(s.contains(t), "{t} missing");
         }
         let s = svg(&w[1]);
-        for t in ["kill to StopMotion at the controller (ms)", "arm stop (n = 2)", "target 100 ms"] {
+        for t in [
+            "kill to StopMotion at the controller (ms)",
+            "arm stop (n = 2)",
+            "target 100 ms",
+        ] {
             assert!(s.contains(t), "{t} missing");
         }
-        assert!(chaos(&dir("none"), &ChaosReport::default()).expect("empty").is_empty());
+        assert!(chaos(&dir("none"), &ChaosReport::default())
+            .expect("empty")
+            .is_empty());
     }
 }

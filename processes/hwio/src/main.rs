@@ -112,7 +112,9 @@ fn run(config: &pepper_config::Config) -> anyhow::Result<()> {
                             }
                             runtime.count_out();
                         }
-                        None => log::warn!("pick {} finished with nobody waiting", PickId(request.request_id)),
+                        None => {
+                            log::warn!("pick {} finished with nobody waiting", PickId(request.request_id))
+                        }
                     }
                 }
                 Event::Stopped(Ok(())) => log::info!("safe state: arm stopped, end-effector stopped"),

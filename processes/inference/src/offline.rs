@@ -14,7 +14,9 @@ use std::path::{Path, PathBuf};
 
 /// Image files ultralytics' predictor takes from a folder (its `IMG_FORMATS`); the ones this
 /// build decodes are [`DECODED`], the others are reported as unsupported.
-pub const IMAGE_EXTENSIONS: [&str; 11] = ["bmp", "dng", "jpeg", "jpg", "mpo", "png", "tif", "tiff", "webp", "pfm", "heic"];
+pub const IMAGE_EXTENSIONS: [&str; 11] = [
+    "bmp", "dng", "jpeg", "jpg", "mpo", "png", "tif", "tiff", "webp", "pfm", "heic",
+];
 /// What the `image` crate here decodes.
 pub const DECODED: [&str; 3] = ["jpeg", "jpg", "png"];
 
@@ -30,7 +32,11 @@ pub fn format_g(v: f64) -> String {
     let exp = v.abs().log10().floor() as i32;
     // Rounding to 6 digits may carry into the next power of ten (999999.5 -> 1e+06).
     let rounded: f64 = format!("{:.5e}", v).parse().unwrap_or(v);
-    let exp = if rounded.abs() >= 10f64.powi(exp + 1) { exp + 1 } else { exp };
+    let exp = if rounded.abs() >= 10f64.powi(exp + 1) {
+        exp + 1
+    } else {
+        exp
+    };
     if !(-4..6).contains(&exp) {
         let s = format!("{:.5e}", v);
         let (mant, e) = s.split_once('e').unwrap_or((&s, "0"));
@@ -57,7 +63,12 @@ pub fn label_text(detections: &[Detection], width: u32, height: u32) -> String {
     let mut out = String::new();
     for d in detections {
         let b = &d.bbox;
-        let (x0, y0, x1, y1) = (b.x_min_px as f64, b.y_min_px as f64, b.x_max_px as f64, b.y_max_px as f64);
+        let (x0, y0, x1, y1) = (
+            b.x_min_px as f64,
+            b.y_min_px as f64,
+            b.x_max_px as f64,
+            b.y_max_px as f64,
+        );
         let fields = [
             ((x0 + x1) / 2.0) / w,
             ((y0 + y1) / 2.0) / h,
@@ -125,7 +136,10 @@ pub fn read_rgb8(path: &Path) -> Result<(Vec<u8>, u32, u32), String> {
         .map(|x| x.to_ascii_lowercase())
         .unwrap_or_default();
     if !DECODED.contains(&ext.as_str()) {
-        return Err(format!("{ext} images are not supported by this build (decodes {})", DECODED.join(", ")));
+        return Err(format!(
+            "{ext} images are not supported by this build (decodes {})",
+            DECODED.join(", ")
+        ));
     }
     let bytes = std::fs::read(path).map_err(|e| format!("cannot read: {e}"))?;
     let img = image::load_from_memory(&bytes).map_err(|e| format!("not a readable image: {e}"))?;
@@ -184,12 +198,18 @@ pub struct OfflineDetector {
 
 impl OfflineDetector {
     /// Creates `out/labels` (and `out/images` when saving images) and takes a loaded detector.
-    pub fn new(detector: Detector, options: OfflineOptions, confidence: f32, iou: f32) -> Result<Self, String> {
+    pub fn new(
+        detector: Detector,
+        options: OfflineOptions,
+        confidence: f32,
+        iou: f32,
+    ) -> Result<Self, String> {
         let labels = options.out.join("labels");
         std::fs::create_dir_all(&labels).map_err(|e| format!("cannot create {}: {e}", labels.display()))?;
         if options.save_images {
             let images = options.out.join("images");
-            std::fs::create_dir_all(&images).map_err(|e| format!("cannot create {}: {e}", images.display()))?;
+            std::fs::create_dir_all(&images)
+                .map_err(|e| format!("cannot create {}: {e}", images.display()))?;
         }
         let info = detector.info().clone();
         Ok(Self {
@@ -215,7 +235,14 @@ impl OfflineDetector {
 
     /// Detects in one image and writes its label file; an error is recorded, not returned
     /// (the next image goes on). Returns this image's result.
-    pub fn process(&mut self, source: &str, stem: &str, rgb8: &mut [u8], width: u32, height: u32) -> &ImageResult {
+    pub fn process(
+        &mut self,
+        source: &str,
+        stem: &str,
+        rgb8: &mut [u8],
+        width: u32,
+        height: u32,
+    ) -> &ImageResult {
         let result = match self.detect_one(stem, rgb8, width, height) {
             Ok((n, labels, annotated, ms)) => ImageResult {
                 source: source.to_string(),
@@ -278,10 +305,14 @@ impl OfflineDetector {
         width: u32,
         height: u32,
     ) -> Result<(usize, String, Option<String>, f64), String> {
-        let (found, times) = self.detector.detect_all(rgb8, width, height).map_err(|e| e.to_string())?;
+        let (found, times) = self
+            .detector
+            .detect_all(rgb8, width, height)
+            .map_err(|e| e.to_string())?;
         let rel = format!("labels/{stem}.txt");
         let path = self.options.out.join(&rel);
-        std::fs::write(&path, label_text(&found, width, height)).map_err(|e| format!("cannot write {}: {e}", path.display()))?;
+        std::fs::write(&path, label_text(&found, width, height))
+            .map_err(|e| format!("cannot write {}: {e}", path.display()))?;
         let mut annotated = None;
         if self.options.save_images {
             let names = &self.detector.info().class_names;
@@ -294,7 +325,10 @@ impl OfflineDetector {
                     y_max: d.bbox.y_max_px,
                     text: format!(
                         "{} {:.2}",
-                        names.get(d.class_id as usize).map(String::as_str).unwrap_or("class"),
+                        names
+                            .get(d.class_id as usize)
+                            .map(String::as_str)
+                            .unwrap_or("class"),
                         d.confidence
                     ),
                     colour: d.class_id as usize,
@@ -304,7 +338,8 @@ impl OfflineDetector {
             let rel_img = format!("images/{stem}.jpg");
             let img_path = self.options.out.join(&rel_img);
             let img = image::RgbImage::from_raw(width, height, rgb8.to_vec()).ok_or("image size")?;
-            img.save(&img_path).map_err(|e| format!("cannot write {}: {e}", img_path.display()))?;
+            img.save(&img_path)
+                .map_err(|e| format!("cannot write {}: {e}", img_path.display()))?;
             annotated = Some(rel_img);
         }
         Ok((found.len(), rel, annotated, times.inference.as_secs_f64() * 1e3))
@@ -326,7 +361,12 @@ impl OfflineDetector {
 
 /// Loads ONNX Runtime and the model (relative paths found like the inference stage finds
 /// them), with the given thresholds.
-pub fn load_detector(model: &Path, confidence: f32, iou: f32, threads: u32) -> Result<Detector, DetectorError> {
+pub fn load_detector(
+    model: &Path,
+    confidence: f32,
+    iou: f32,
+    threads: u32,
+) -> Result<Detector, DetectorError> {
     let c = pepper_config::InferenceConfig {
         model_path: model.to_path_buf(),
         confidence_threshold: confidence,
@@ -391,11 +431,21 @@ mod tests {
             .filter_map(|p| p.file_name().and_then(|n| n.to_str()).map(String::from))
             .collect();
         assert_eq!(names, vec!["a.JPG", "b.png", "c.webp"]);
-        assert!(matches!(list_images(&dir.join("nope")), Err(InputError::Missing(_))));
-        assert!(matches!(list_images(&dir.join("b.png")), Err(InputError::NotAFolder(_))));
+        assert!(matches!(
+            list_images(&dir.join("nope")),
+            Err(InputError::Missing(_))
+        ));
+        assert!(matches!(
+            list_images(&dir.join("b.png")),
+            Err(InputError::NotAFolder(_))
+        ));
         assert!(matches!(list_images(&dir.join("sub")), Err(InputError::Empty(_))));
-        assert!(read_rgb8(&dir.join("c.webp")).expect_err("webp").contains("not supported"));
-        assert!(read_rgb8(&dir.join("b.png")).expect_err("corrupt").contains("not a readable image"));
+        assert!(read_rgb8(&dir.join("c.webp"))
+            .expect_err("webp")
+            .contains("not supported"));
+        assert!(read_rgb8(&dir.join("b.png"))
+            .expect_err("corrupt")
+            .contains("not a readable image"));
         std::fs::remove_dir_all(&dir).ok();
     }
 }

@@ -64,7 +64,11 @@ pub fn match_predictions(truth: &[ScoredBox], predictions: &[ScoredBox], iou_thr
         let mut best: Option<(usize, f64)> = None;
         for (ti, t) in truth.iter().enumerate() {
             // Taken truths and other classes count as IoU 0, as the masked matrix has them.
-            let iou = if taken[ti] || t.class_id != p.class_id { 0.0 } else { t.iou(p) };
+            let iou = if taken[ti] || t.class_id != p.class_id {
+                0.0
+            } else {
+                t.iou(p)
+            };
             if best.is_none_or(|(_, b)| iou > b) {
                 best = Some((ti, iou));
             }
@@ -158,8 +162,12 @@ impl ApScorer {
             *self.truths_by_class.entry(t.class_id).or_insert(0) += 1;
         }
         let tp = match_predictions(truth, predictions, 0.5);
-        self.predictions
-            .extend(predictions.iter().zip(tp).map(|(p, tp)| (p.confidence, p.class_id, tp)));
+        self.predictions.extend(
+            predictions
+                .iter()
+                .zip(tp)
+                .map(|(p, tp)| (p.confidence, p.class_id, tp)),
+        );
     }
 
     pub fn report(&self) -> ApReport {
@@ -223,7 +231,11 @@ pub fn parse_labels(text: &str) -> Result<Vec<ScoredBox>, String> {
             continue;
         }
         if fields.len() != 5 && fields.len() != 6 {
-            return Err(format!("line {}: {} fields, expected 5 or 6", n + 1, fields.len()));
+            return Err(format!(
+                "line {}: {} fields, expected 5 or 6",
+                n + 1,
+                fields.len()
+            ));
         }
         let class_id: u32 = fields[0]
             .parse()
@@ -327,7 +339,10 @@ mod tests {
         let preds = [b(7.0, 0.0, 17.0, 10.0, 0.9), b(2.0, 0.0, 12.0, 10.0, 0.8)];
         assert_eq!(match_predictions(&two, &preds, 0.5), vec![false, true]);
         // Below the threshold nothing matches; another class never matches.
-        assert_eq!(match_predictions(&truth, &[b(6.0, 0.0, 16.0, 10.0, 0.9)], 0.5), vec![false]);
+        assert_eq!(
+            match_predictions(&truth, &[b(6.0, 0.0, 16.0, 10.0, 0.9)], 0.5),
+            vec![false]
+        );
         let mut other = b(0.0, 0.0, 10.0, 10.0, 0.9);
         other.class_id = 1;
         assert_eq!(match_predictions(&truth, &[other], 0.5), vec![false]);

@@ -82,14 +82,33 @@ mod tests {
             h.record("capture", i as f64, 30.0 + i as f64, 100.0);
         }
         let v = h.json();
-        let t: Vec<f64> = v["capture"]["t_s"].as_array().expect("t").iter().filter_map(|x| x.as_f64()).collect();
-        assert_eq!(t, vec![1.0, 3.0, 5.0, 7.0, 9.0], "the newest of each 2 s interval");
-        assert_eq!(v["capture"]["rate_hz"].as_array().and_then(|a| a.last()).and_then(|x| x.as_f64()), Some(39.0));
+        let t: Vec<f64> = v["capture"]["t_s"]
+            .as_array()
+            .expect("t")
+            .iter()
+            .filter_map(|x| x.as_f64())
+            .collect();
+        assert_eq!(
+            t,
+            vec![1.0, 3.0, 5.0, 7.0, 9.0],
+            "the newest of each 2 s interval"
+        );
+        assert_eq!(
+            v["capture"]["rate_hz"]
+                .as_array()
+                .and_then(|a| a.last())
+                .and_then(|x| x.as_f64()),
+            Some(39.0)
+        );
         for i in 0..1000 {
             h.record("capture", 10.0 + 2.0 * i as f64, f64::NAN, -5.0);
         }
         assert_eq!(h.len("capture"), HISTORY_SAMPLES);
-        assert_eq!(h.json()["capture"]["rate_hz"][0], json!(0.0), "non-finite and negative become 0");
+        assert_eq!(
+            h.json()["capture"]["rate_hz"][0],
+            json!(0.0),
+            "non-finite and negative become 0"
+        );
         assert_eq!(h.len("tracking"), 0);
     }
 }

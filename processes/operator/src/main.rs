@@ -15,7 +15,9 @@ use pepper_operator::history::History;
 use pepper_operator::render;
 use pepper_operator::server::{accept_loop, ActionCall, ActionError, Image, Shared, ACTION_TIMEOUT};
 use pepper_operator::state::{look_of, read_harvest, state_json, Inputs};
-use pepper_shared_types::ipc::{create_node, FrameSubscriber, MessageSubscriber, PendingRequest, RequestClient};
+use pepper_shared_types::ipc::{
+    create_node, FrameSubscriber, MessageSubscriber, PendingRequest, RequestClient,
+};
 use pepper_shared_types::stage::{init_stage_logging, StageRuntime};
 use pepper_shared_types::time::monotonic_ns;
 use pepper_shared_types::{
@@ -109,7 +111,8 @@ fn run(config: &Config) -> anyhow::Result<()> {
     let tracks = MessageSubscriber::<TrackList>::new(&node, &pepper_shared_types::tracks(ns))?;
     let detections = MessageSubscriber::<DetectionList>::new(&node, &pepper_shared_types::detections(ns))?;
     let arm_states = MessageSubscriber::<ArmState>::new(&node, &pepper_shared_types::arm_state(ns))?;
-    let statuses = MessageSubscriber::<SupervisorStatus>::new(&node, &pepper_shared_types::supervisor_status(ns))?;
+    let statuses =
+        MessageSubscriber::<SupervisorStatus>::new(&node, &pepper_shared_types::supervisor_status(ns))?;
     let safety = MessageSubscriber::<SafetyCommand>::new(&node, &pepper_shared_types::safety(ns))?;
     // A read-only page has no buttons: it takes no client slot of the control service.
     let control = match &op.token {
@@ -123,7 +126,10 @@ fn run(config: &Config) -> anyhow::Result<()> {
     let mut stats: Vec<(String, MessageSubscriber<StageStats>)> = Vec::new();
     for name in &stage_names {
         if let Some(id) = StageId::from_name(name) {
-            stats.push((name.clone(), MessageSubscriber::new(&node, &pepper_shared_types::stats(ns, id))?));
+            stats.push((
+                name.clone(),
+                MessageSubscriber::new(&node, &pepper_shared_types::stats(ns, id))?,
+            ));
         }
     }
     let (tx, actions) = channel();
@@ -299,7 +305,10 @@ fn encode_loop(jobs: &Receiver<EncodeJob>, shared: &Shared, latency_ns: &std::sy
                 shared
                     .encode_us_last
                     .store(job.started.elapsed().as_micros() as u64, Ordering::Relaxed);
-                latency_ns.store(monotonic_ns().saturating_sub(job.capture_time_ns), Ordering::Relaxed);
+                latency_ns.store(
+                    monotonic_ns().saturating_sub(job.capture_time_ns),
+                    Ordering::Relaxed,
+                );
             }
             (Err(e), _) | (_, Err(e)) => log::warn!("operator page: JPEG encoding failed: {e}"),
         }
@@ -307,7 +316,10 @@ fn encode_loop(jobs: &Receiver<EncodeJob>, shared: &Shared, latency_ns: &std::sy
 }
 
 /// Drains a subscriber, keeping the newest valid message.
-fn newest<T: pepper_shared_types::ipc::Message>(sub: &MessageSubscriber<T>, valid: impl Fn(&T) -> bool) -> Option<T> {
+fn newest<T: pepper_shared_types::ipc::Message>(
+    sub: &MessageSubscriber<T>,
+    valid: impl Fn(&T) -> bool,
+) -> Option<T> {
     let mut last = None;
     while let Ok(Some(m)) = sub.receive() {
         if valid(&m) {
@@ -327,13 +339,15 @@ fn forward_actions(
 ) {
     while let Ok(call) = actions.try_recv() {
         let Some(client) = control else {
-            let _ = call.reply.send(Err(ActionError::Refused("the page is read-only".into())));
+            let _ = call
+                .reply
+                .send(Err(ActionError::Refused("the page is read-only".into())));
             continue;
         };
         if client.server_count() == 0 {
-            let _ = call
-                .reply
-                .send(Err(ActionError::Unavailable("the supervisor is not answering".into())));
+            let _ = call.reply.send(Err(ActionError::Unavailable(
+                "the supervisor is not answering".into(),
+            )));
             continue;
         }
         *next_request += 1;
@@ -350,7 +364,9 @@ fn forward_actions(
             }
             // Too many presses in flight (the service bounds them) or no link.
             Err(e) => {
-                let _ = call.reply.send(Err(ActionError::Unavailable(format!("not sent: {e}"))));
+                let _ = call
+                    .reply
+                    .send(Err(ActionError::Unavailable(format!("not sent: {e}"))));
             }
         }
     }
@@ -363,27 +379,29 @@ fn collect_replies(
     now: Instant,
 ) {
     let Some(client) = control else { return };
-    in_flight.retain(|f| {
-        match client.receive(&f.pending) {
-            Ok(Some(r)) => {
-                let answer = match r.validate() {
-                    Ok(_) if r.request_id != f.request_id => Err(ActionError::Unavailable("a reply to another request".into())),
-                    Ok(mode) if r.accepted == 1 => Ok(json!({"ok": true, "mode": mode.name()})),
-                    Ok(_) => Err(ActionError::Refused(r.reason_text())),
-                    Err(e) => Err(ActionError::Unavailable(format!("malformed reply: {e:?}"))),
-                };
-                let _ = f.reply.send(answer);
-                false
-            }
-            Ok(None) if now < f.deadline => true,
-            Ok(None) => {
-                let _ = f.reply.send(Err(ActionError::Unavailable("no answer from the supervisor".into())));
-                false
-            }
-            Err(e) => {
-                let _ = f.reply.send(Err(ActionError::Unavailable(e.to_string())));
-                false
-            }
+    in_flight.retain(|f| match client.receive(&f.pending) {
+        Ok(Some(r)) => {
+            let answer = match r.validate() {
+                Ok(_) if r.request_id != f.request_id => {
+                    Err(ActionError::Unavailable("a reply to another request".into()))
+                }
+                Ok(mode) if r.accepted == 1 => Ok(json!({"ok": true, "mode": mode.name()})),
+                Ok(_) => Err(ActionError::Refused(r.reason_text())),
+                Err(e) => Err(ActionError::Unavailable(format!("malformed reply: {e:?}"))),
+            };
+            let _ = f.reply.send(answer);
+            false
+        }
+        Ok(None) if now < f.deadline => true,
+        Ok(None) => {
+            let _ = f.reply.send(Err(ActionError::Unavailable(
+                "no answer from the supervisor".into(),
+            )));
+            false
+        }
+        Err(e) => {
+            let _ = f.reply.send(Err(ActionError::Unavailable(e.to_string())));
+            false
         }
     });
 }

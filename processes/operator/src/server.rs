@@ -222,7 +222,11 @@ mod tests {
         assert!(String::from_utf8_lossy(&r.body).contains("<title>pepper"));
         let r = route(&s, &req("GET", "/api/frame.jpg", None));
         assert_eq!(r.status, 503, "no frame yet");
-        assert_ne!(s.image_wanted_ns.load(Ordering::SeqCst), 0, "asking for an image marks a viewer");
+        assert_ne!(
+            s.image_wanted_ns.load(Ordering::SeqCst),
+            0,
+            "asking for an image marks a viewer"
+        );
         s.live.lock().expect("lock").color = Some(Image {
             jpeg: Arc::new(vec![0xff, 0xd8]),
             frame_sequence: 42,
@@ -245,12 +249,22 @@ mod tests {
     #[test]
     fn actions_are_refused_without_the_token_and_passed_on_with_it() {
         let (s, _rx) = shared(None);
-        assert_eq!(route(&s, &req("POST", "/api/action/stop", Some("Bearer x"))).status, 403);
+        assert_eq!(
+            route(&s, &req("POST", "/api/action/stop", Some("Bearer x"))).status,
+            403
+        );
         let (s, rx) = shared(Some("0123456789abcdef"));
         assert_eq!(route(&s, &req("POST", "/api/action/stop", None)).status, 401);
-        assert_eq!(route(&s, &req("POST", "/api/action/stop", Some("Bearer nope"))).status, 403);
         assert_eq!(
-            route(&s, &req("POST", "/api/action/explode", Some("Bearer 0123456789abcdef"))).status,
+            route(&s, &req("POST", "/api/action/stop", Some("Bearer nope"))).status,
+            403
+        );
+        assert_eq!(
+            route(
+                &s,
+                &req("POST", "/api/action/explode", Some("Bearer 0123456789abcdef"))
+            )
+            .status,
             404
         );
         assert!(rx.try_recv().is_err(), "nothing refused reached the pipeline");
@@ -261,7 +275,9 @@ mod tests {
             let call = rx.recv().expect("call");
             let _ = call.reply.send(Err(ActionError::Refused("not healthy".into())));
             let call = rx.recv().expect("call");
-            let _ = call.reply.send(Err(ActionError::Unavailable("no supervisor".into())));
+            let _ = call
+                .reply
+                .send(Err(ActionError::Unavailable("no supervisor".into())));
         });
         let auth = Some("Bearer 0123456789abcdef");
         assert_eq!(route(&s, &req("POST", "/api/action/stop", auth)).status, 200);

@@ -212,10 +212,17 @@ pub fn outcome_counts(attempts: &[AttemptRecord]) -> Value {
         .iter()
         .map(|o| json!({"outcome": o, "count": attempts.iter().filter(|a| a.outcome.as_deref() == Some(*o)).count()}))
         .collect();
-    by_outcome.push(json!({"outcome": "in progress", "count": attempts.iter().filter(|a| a.outcome.is_none()).count()}));
+    by_outcome.push(
+        json!({"outcome": "in progress", "count": attempts.iter().filter(|a| a.outcome.is_none()).count()}),
+    );
     let mut reasons: BTreeMap<String, usize> = BTreeMap::new();
-    for a in attempts.iter().filter(|a| a.outcome.as_deref().is_some_and(|o| o != "success")) {
-        *reasons.entry(a.reason.clone().unwrap_or_else(|| "(none)".into())).or_insert(0) += 1;
+    for a in attempts
+        .iter()
+        .filter(|a| a.outcome.as_deref().is_some_and(|o| o != "success"))
+    {
+        *reasons
+            .entry(a.reason.clone().unwrap_or_else(|| "(none)".into()))
+            .or_insert(0) += 1;
     }
     json!({"by_outcome": by_outcome, "by_reason": reasons})
 }
@@ -322,7 +329,11 @@ mod tests {
         let rows = v["tracks"]["rows"].as_array().expect("rows");
         let looks: Vec<&str> = rows.iter().map(|r| r["look"].as_str().unwrap_or("")).collect();
         assert_eq!(looks, vec!["picked", "frozen", "stable"]);
-        assert_eq!(rows[0]["id"], json!(TrackId((7u64 << 32) | 1).to_string()), "one way to print an id");
+        assert_eq!(
+            rows[0]["id"],
+            json!(TrackId((7u64 << 32) | 1).to_string()),
+            "one way to print an id"
+        );
         assert_eq!(v["arm"], Value::Null);
         assert_eq!(v["harvest"]["attempts"], json!(0));
         assert_eq!(v["operator"]["mode"], json!("running"));
@@ -344,7 +355,12 @@ mod tests {
             .as_array()
             .expect("rows")
             .iter()
-            .map(|r| (r["outcome"].as_str().unwrap_or("").to_string(), r["count"].as_u64().unwrap_or(99)))
+            .map(|r| {
+                (
+                    r["outcome"].as_str().unwrap_or("").to_string(),
+                    r["count"].as_u64().unwrap_or(99),
+                )
+            })
             .collect();
         assert_eq!(
             by,

@@ -6,12 +6,12 @@ use crate::depth::DepthInput;
 use crate::eval::{kalman_filtered, kalman_noise_ratios, kalman_noise_ratios_with, score, Scores};
 use crate::mot::{write_file, MotRow};
 use crate::offline::{format_results, track_mot_rows};
-use pepper_report::figures::{Curve, LineLook, LinePanels, Panel};
 use crate::synth::{crossing, generate, normal, SynthParams, SynthSequence};
 use crate::synth3d::{Frame3d, Scene3d, Scene3dParams};
 use crate::tracker::{noise_matrices, Tracker};
 use anyhow::Context as _;
 use pepper_config::{TrackingConfig, TrackingPreset};
+use pepper_report::figures::{Curve, LineLook, LinePanels, Panel};
 use rand::SeedableRng;
 use std::fmt::Write as _;
 use std::path::PathBuf;
@@ -479,7 +479,8 @@ pub fn build_report(
         files.push((format!("{stem}.svg"), svg.into_bytes()));
         Ok(())
     };
-    let frames_of = |v: &[f64]| -> Vec<(f64, f64)> { v.iter().enumerate().map(|(i, y)| (i as f64, *y)).collect() };
+    let frames_of =
+        |v: &[f64]| -> Vec<(f64, f64)> { v.iter().enumerate().map(|(i, y)| (i as f64, *y)).collect() };
     let obs_x: Vec<f64> = tracks[0].iter().map(|p| p[0]).collect();
     let mut panels = Vec::new();
     for (i, (q, _, _)) in PAPER_TABLE5.iter().enumerate() {
@@ -493,8 +494,16 @@ pub fn build_report(
             note: format!("q = {q}"),
             y_label: "x (px)".into(),
             series: vec![
-                Curve { name: "observed".into(), points: frames_of(&obs_x), look: LineLook::Observed },
-                Curve { name: format!("Kalman, Q = {q} I4"), points: frames_of(&fx), look: LineLook::Line(i) },
+                Curve {
+                    name: "observed".into(),
+                    points: frames_of(&obs_x),
+                    look: LineLook::Observed,
+                },
+                Curve {
+                    name: format!("Kalman, Q = {q} I4"),
+                    points: frames_of(&fx),
+                    look: LineLook::Line(i),
+                },
             ],
         });
     }
@@ -523,8 +532,16 @@ pub fn build_report(
                 note: String::new(),
                 y_label: (*label).into(),
                 series: vec![
-                    Curve { name: "observed".into(), points: frames_of(&axis(&long, k)), look: LineLook::Observed },
-                    Curve { name: "Kalman-filtered".into(), points: frames_of(&axis(&f11, k)), look: LineLook::Line(1) },
+                    Curve {
+                        name: "observed".into(),
+                        points: frames_of(&axis(&long, k)),
+                        look: LineLook::Observed,
+                    },
+                    Curve {
+                        name: "Kalman-filtered".into(),
+                        points: frames_of(&axis(&f11, k)),
+                        look: LineLook::Line(1),
+                    },
                 ],
             })
             .collect(),

@@ -115,13 +115,22 @@ mod tests {
     fn stop_is_immediate_and_start_resumes() {
         let mut c = Control::default();
         let busy = arm(PickPhase::Advance, true);
-        assert_eq!(c.act(OperatorAction::Stop, Some(&busy), true), Ok(vec![SafetyCommandKind::SafeStop]));
+        assert_eq!(
+            c.act(OperatorAction::Stop, Some(&busy), true),
+            Ok(vec![SafetyCommandKind::SafeStop])
+        );
         assert_eq!(c.mode(), OperatorMode::Stopped);
         assert!(c.holds(), "the operator's stop outlasts a supervisor resume");
         assert!(c.act(OperatorAction::Pause, Some(&busy), true).is_err());
-        assert!(c.act(OperatorAction::Start, None, false).is_err(), "no resume over the supervisor's own stop");
+        assert!(
+            c.act(OperatorAction::Start, None, false).is_err(),
+            "no resume over the supervisor's own stop"
+        );
         assert_eq!(c.mode(), OperatorMode::Stopped);
-        assert_eq!(c.act(OperatorAction::Start, None, true), Ok(vec![SafetyCommandKind::Resume]));
+        assert_eq!(
+            c.act(OperatorAction::Start, None, true),
+            Ok(vec![SafetyCommandKind::Resume])
+        );
         assert_eq!(c.mode(), OperatorMode::Running);
         assert!(!c.holds());
     }
@@ -134,10 +143,21 @@ mod tests {
         assert_eq!(c.mode(), OperatorMode::Pausing);
         assert!(!c.holds(), "a pending pause lets the pick finish");
         assert_eq!(c.on_arm_state(Some(&arm(PickPhase::ReturnHome, true))), vec![]);
-        assert_eq!(c.on_arm_state(Some(&arm(PickPhase::Idle, false))), vec![SafetyCommandKind::SafeStop]);
+        assert_eq!(
+            c.on_arm_state(Some(&arm(PickPhase::Idle, false))),
+            vec![SafetyCommandKind::SafeStop]
+        );
         assert_eq!(c.mode(), OperatorMode::Paused);
-        assert_eq!(c.on_arm_state(Some(&arm(PickPhase::Idle, false))), vec![], "sent once");
-        assert_eq!(c.act(OperatorAction::Pause, None, true), Ok(vec![]), "pausing again is a no-op");
+        assert_eq!(
+            c.on_arm_state(Some(&arm(PickPhase::Idle, false))),
+            vec![],
+            "sent once"
+        );
+        assert_eq!(
+            c.act(OperatorAction::Pause, None, true),
+            Ok(vec![]),
+            "pausing again is a no-op"
+        );
     }
 
     #[test]

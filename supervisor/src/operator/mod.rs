@@ -24,7 +24,10 @@ pub struct OperatorDesk {
 }
 
 impl OperatorDesk {
-    pub fn new(node: &iceoryx2::prelude::Node<pepper_shared_types::ipc::Svc>, ns: &str) -> Result<Self, IpcError> {
+    pub fn new(
+        node: &iceoryx2::prelude::Node<pepper_shared_types::ipc::Svc>,
+        ns: &str,
+    ) -> Result<Self, IpcError> {
         Ok(Self {
             server: RequestServer::new(node, &pepper_shared_types::operator_control(ns))?,
             control: Control::default(),
@@ -71,7 +74,9 @@ impl OperatorDesk {
                                 // A resume over the supervisor's own stop is the supervisor's to
                                 // send: it resumes by itself once the hold is released.
                                 if kind == SafetyCommandKind::Resume && safety.is_stopped() {
-                                    log::info!("operator start: the supervisor resumes once its own stop ends");
+                                    log::info!(
+                                        "operator start: the supervisor resumes once its own stop ends"
+                                    );
                                     continue;
                                 }
                                 safety.publish_operator(kind, &format!("operator {}", action.name()));
@@ -86,7 +91,11 @@ impl OperatorDesk {
                 }
                 Err(reason) => {
                     self.malformed += 1;
-                    OperatorReply::new(req.request_id, Err(&format!("malformed request: {reason:?}")), self.control.mode())
+                    OperatorReply::new(
+                        req.request_id,
+                        Err(&format!("malformed request: {reason:?}")),
+                        self.control.mode(),
+                    )
                 }
             };
             if let Err(e) = self.server.respond(&active, &reply) {

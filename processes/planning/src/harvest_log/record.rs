@@ -443,7 +443,8 @@ mod tests {
             assert_eq!(
                 have.get(id),
                 Some(&Some("failed".to_string())),
-                "request {} lost", pepper_shared_types::PickId(*id)
+                "request {} lost",
+                pepper_shared_types::PickId(*id)
             );
         }
         let frozen: usize = log

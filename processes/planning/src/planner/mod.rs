@@ -435,7 +435,10 @@ impl Planner {
             self.counters.unexpected_results += 1;
             return Err(PlannerError::UnexpectedResult {
                 got: r.request_id,
-                expected: format!("request {} is outstanding", pepper_shared_types::PickId(request.request_id)),
+                expected: format!(
+                    "request {} is outstanding",
+                    pepper_shared_types::PickId(request.request_id)
+                ),
             });
         }
         // `validate` checked the value; Aborted is the conservative reading if it ever did not.
