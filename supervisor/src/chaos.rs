@@ -195,6 +195,8 @@ pub fn run_chaos(config: &Config, opts: &ChaosOptions) -> anyhow::Result<ChaosRe
         .stages
         .iter()
         .filter_map(|s| StageId::from_name(s))
+        // The supervisor skips a disabled page; there is nothing to wait for or to kill.
+        .filter(|s| *s != StageId::Operator || config.operator.enabled)
         .collect();
     if stages.is_empty() {
         return Err(anyhow!("the config names no stages"));
