@@ -15,6 +15,7 @@ pub mod operator;
 pub mod reject;
 pub mod services;
 pub mod stage;
+pub mod stats;
 pub mod time;
 
 pub use frame::*;

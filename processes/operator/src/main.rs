@@ -18,7 +18,7 @@ use pepper_operator::state::{look_of, read_harvest, state_json, Inputs};
 use pepper_shared_types::ipc::{
     create_node, FrameSubscriber, MessageSubscriber, PendingRequest, RequestClient,
 };
-use pepper_shared_types::stage::{init_stage_logging, StageRuntime};
+use pepper_shared_types::stage::{run_stage, StageRuntime};
 use pepper_shared_types::time::monotonic_ns;
 use pepper_shared_types::{
     ArmState, DetectionList, FrameView, OperatorReply, OperatorRequest, SafetyCommand, StageId, StageStats,
@@ -52,13 +52,12 @@ struct Cli {
 }
 
 fn main() {
-    init_stage_logging();
-    let cli = Cli::parse();
-    let config = cli.stage.load_or_exit("operator");
-    if let Err(e) = run(&config) {
-        log::error!("{e:#}");
-        std::process::exit(1);
-    }
+    run_stage(
+        "operator",
+        |cli: &Cli| cli.stage.paths(),
+        pepper_config::load,
+        |_cli, config| run(&config),
+    )
 }
 
 /// Binds the page's address, retrying in the background when it is taken: the page must never
