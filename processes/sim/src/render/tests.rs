@@ -187,8 +187,5 @@ fn background_is_the_same_with_and_without_avx2() {
     fast::background(&r.rays, r.width(), &world, &pose, ca, za, &mut scratch);
     fast::background_any(&r.rays, r.width(), &world, &pose, cb, zb, &mut scratch);
     assert!(ca == cb && za.iter().zip(zb.iter()).all(|(a, b)| a.to_bits() == b.to_bits()));
-    assert!(
-        za.iter().any(|z| *z > 0.0) && za.contains(&0.0),
-        "ground and sky"
-    );
+    assert!(za.iter().any(|z| *z > 0.0) && za.contains(&0.0), "ground and sky");
 }
