@@ -57,6 +57,20 @@ pub struct Intrinsics {
 }
 
 impl Intrinsics {
+    /// An ideal pinhole (no distortion) with focal lengths `[fx, fy]` and principal point
+    /// `[cx, cy]`, pixels.
+    pub fn pinhole(focal_px: [f64; 2], principal_px: [f64; 2]) -> Self {
+        Self {
+            fx_px: focal_px[0],
+            fy_px: focal_px[1],
+            cx_px: principal_px[0],
+            cy_px: principal_px[1],
+            coeffs: [0.0; 5],
+            model: DistortionModel::None as u32,
+            _pad: 0,
+        }
+    }
+
     /// The distortion model, if the wire value is a known one.
     pub fn distortion_model(&self) -> Option<DistortionModel> {
         DistortionModel::from_u32(self.model)

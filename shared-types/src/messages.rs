@@ -24,6 +24,16 @@ pub struct PixelBox {
 }
 
 impl PixelBox {
+    /// The box of half sides `half_px` (x, y) around `center_px`.
+    pub fn around(center_px: [f64; 2], half_px: [f64; 2]) -> Self {
+        Self {
+            x_min_px: (center_px[0] - half_px[0]) as f32,
+            y_min_px: (center_px[1] - half_px[1]) as f32,
+            x_max_px: (center_px[0] + half_px[0]) as f32,
+            y_max_px: (center_px[1] + half_px[1]) as f32,
+        }
+    }
+
     pub fn width_px(&self) -> f32 {
         self.x_max_px - self.x_min_px
     }

@@ -50,6 +50,12 @@ pub fn tracking_config(
     }
 }
 
+/// The preset and association a run used, for its summary line.
+fn method(cfg: &TrackingConfig) -> String {
+    let assoc = if cfg.iou_only { ", IoU only" } else { "" };
+    format!("preset {}{assoc}", cfg.preset)
+}
+
 /// Runs `pepper track`.
 pub fn run_track(args: &TrackArgs) -> anyhow::Result<()> {
     let mut cfg = tracking_config(args.config.as_deref(), args.preset)?;
@@ -68,15 +74,14 @@ pub fn run_track(args: &TrackArgs) -> anyhow::Result<()> {
             .with_context(|| format!("tracking sequence {}", dir.display()))?;
         write_file(&args.out, &csv)?;
         eprintln!(
-            "tracked {} frames of {} ({} without depth): {} tracks, {} rows -> {} (preset {}{})",
+            "tracked {} frames of {} ({} without depth): {} tracks, {} rows -> {} ({})",
             s.frames,
             dir.display(),
             s.frames_without_depth,
             s.tracks_born,
             s.rows,
             args.out.display(),
-            cfg.preset,
-            if cfg.iou_only { ", IoU only" } else { "" },
+            method(&cfg),
         );
         return Ok(());
     }
@@ -88,7 +93,7 @@ pub fn run_track(args: &TrackArgs) -> anyhow::Result<()> {
         .with_context(|| format!("tracking {}", det.display()))?;
     write_file(&args.out, &format_results(&out))?;
     eprintln!(
-        "tracked {} frames, {} detections ({} below --min-confidence, {} malformed): {} tracks, {} result rows -> {} (preset {}{})",
+        "tracked {} frames, {} detections ({} below --min-confidence, {} malformed): {} tracks, {} result rows -> {} ({})",
         summary.frames,
         summary.detections,
         summary.detections_filtered,
@@ -96,8 +101,7 @@ pub fn run_track(args: &TrackArgs) -> anyhow::Result<()> {
         summary.tracks_born,
         summary.result_rows,
         args.out.display(),
-        cfg.preset,
-        if cfg.iou_only { ", IoU only" } else { "" },
+        method(&cfg),
     );
     Ok(())
 }

@@ -52,6 +52,26 @@ pub struct Scores {
     pub gt_ids: u64,
 }
 
+impl Scores {
+    /// MOTA, IDF1 and the paper's rates from the counts (after counting, or after summing the
+    /// counts of several sequences).
+    pub fn finish_ratios(&mut self) {
+        let s = self;
+        s.mota = 1.0
+            - ratio(
+                (s.misses + s.false_positives + s.id_switches) as f64,
+                s.gt_boxes as f64,
+            );
+        s.idf1 = ratio(2.0 * s.idtp as f64, (s.gt_boxes + s.hyp_boxes) as f64);
+        s.id_matching_rate = ratio(s.pair_id_matches as f64, s.pairs as f64);
+        s.association_accuracy = ratio(
+            (s.matches - s.id_switches.min(s.matches)) as f64,
+            s.matches as f64,
+        );
+        s.miss_rate = ratio(s.misses as f64, s.gt_boxes as f64);
+    }
+}
+
 fn ratio(a: f64, b: f64) -> f64 {
     if b > 0.0 {
         a / b
@@ -202,18 +222,7 @@ pub fn score(gt: &[MotRow], hyp: &[MotRow], iou_threshold: f64) -> Scores {
     s.gt_ids = ng as u64;
     s.hyp_ids = nh as u64;
     s.mean_iou = ratio(iou_sum, s.matches as f64);
-    s.mota = 1.0
-        - ratio(
-            (s.misses + s.false_positives + s.id_switches) as f64,
-            s.gt_boxes as f64,
-        );
-    s.idf1 = ratio(2.0 * s.idtp as f64, (s.gt_boxes + s.hyp_boxes) as f64);
-    s.id_matching_rate = ratio(s.pair_id_matches as f64, s.pairs as f64);
-    s.association_accuracy = ratio(
-        (s.matches - s.id_switches.min(s.matches)) as f64,
-        s.matches as f64,
-    );
-    s.miss_rate = ratio(s.misses as f64, s.gt_boxes as f64);
+    s.finish_ratios();
     s
 }
 

@@ -31,6 +31,19 @@ pub struct MotRow {
 }
 
 impl MotRow {
+    /// The row of a box of `size_px` (w, h) centered on `center_px`.
+    pub fn centered(frame: u32, id: i64, center_px: [f64; 2], size_px: [f64; 2], conf: f64) -> Self {
+        Self {
+            frame,
+            id,
+            x_px: center_px[0] - size_px[0] / 2.0,
+            y_px: center_px[1] - size_px[1] / 2.0,
+            w_px: size_px[0],
+            h_px: size_px[1],
+            conf,
+        }
+    }
+
     pub fn pixel_box(&self) -> PixelBox {
         PixelBox {
             x_min_px: self.x_px as f32,

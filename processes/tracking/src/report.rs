@@ -7,7 +7,9 @@ use crate::eval::{kalman_filtered, kalman_noise_ratios, kalman_noise_ratios_with
 use crate::mot::{write_file, MotRow};
 use crate::offline::{format_results, track_mot_rows};
 use crate::plot::{render, Series, COLOURS, GRAY};
-use crate::synth::{crossing, generate, normal, SynthParams, SynthSequence};
+#[cfg(test)]
+use crate::synth::crossing;
+use crate::synth::{crossing_eval, generate, normal, Scenario, SynthParams, SynthSequence, SCENARIOS};
 use crate::synth3d::{Frame3d, Scene3d, Scene3dParams};
 use crate::tracker::{noise_matrices, Tracker};
 use anyhow::Context as _;
@@ -59,19 +61,7 @@ fn total(parts: &[Scores]) -> Scores {
     for p in parts {
         add(&mut t, p);
     }
-    let r = |a: f64, b: f64| if b > 0.0 { a / b } else { 0.0 };
-    t.mota = 1.0
-        - r(
-            (t.misses + t.false_positives + t.id_switches) as f64,
-            t.gt_boxes as f64,
-        );
-    t.idf1 = r(2.0 * t.idtp as f64, (t.gt_boxes + t.hyp_boxes) as f64);
-    t.id_matching_rate = r(t.pair_id_matches as f64, t.pairs as f64);
-    t.association_accuracy = r(
-        (t.matches - t.id_switches.min(t.matches)) as f64,
-        t.matches as f64,
-    );
-    t.miss_rate = r(t.misses as f64, t.gt_boxes as f64);
+    t.finish_ratios();
     t
 }
 
@@ -86,43 +76,33 @@ fn run_scored(seqs: &[SynthSequence], cfg: &TrackingConfig) -> anyhow::Result<(S
     Ok((total(&parts), results))
 }
 
-/// The scenarios of Table 4.
+/// The scenarios of Table 4: the table of [`crate::synth::SCENARIOS`] with `crossing` after
+/// `cluster`.
 pub fn scenarios(seeds: u64, frames: u32) -> Vec<(&'static str, &'static str, Vec<SynthSequence>)> {
-    let many = |f: fn(u64) -> SynthParams| {
-        (0..seeds)
-            .map(|s| generate(&SynthParams { frames, ..f(s) }))
-            .collect::<Vec<_>>()
-    };
-    vec![
-        (
-            "peppers",
-            "8 peppers in a breeze, 1280x720, boxes 30-60 px, sway 0.15 h, jitter 0.03 h",
-            many(SynthParams::peppers),
-        ),
-        (
-            "peppers-calm",
-            "the same peppers on a still day: sway 0.03 h, jitter 0.01 h (sub-pixel)",
-            many(SynthParams::peppers_calm),
-        ),
-        (
-            "cluster",
-            "12 targets in 640x480 moving 1-3 px/frame: boxes overlap often",
-            many(SynthParams::cluster),
-        ),
+    let mut out: Vec<_> = SCENARIOS
+        .iter()
+        .map(|&(s, name, _)| {
+            let seqs = (0..seeds)
+                .map(|seed| {
+                    generate(&SynthParams {
+                        frames,
+                        ..s.params(seed)
+                    })
+                })
+                .collect();
+            (name, s.description(), seqs)
+        })
+        .collect();
+    out.insert(
+        3,
         (
             "crossing",
             "4 pairs of 50 px boxes passing each other at 10 px/frame, rows 0.2 h apart: the boxes \
              overlap for ~8 frames",
-            (0..seeds)
-                .map(|s| crossing(4, 61, 10.0, 50.0, 0.2, 0.03, s))
-                .collect(),
+            (0..seeds).map(crossing_eval).collect(),
         ),
-        (
-            "pedestrians",
-            "15 pedestrian boxes (MOTChallenge scale), 0.5-4 px/frame, 10% misses, 0.5 FP/frame",
-            many(SynthParams::pedestrians),
-        ),
-    ]
+    );
+    out
 }
 
 /// Paper Table 3 (theta, pairs, ID matches, ID switches, rate %).
@@ -337,15 +317,17 @@ pub fn build_report(
          the paper's 359 of 400 at theta = 0.9 imply). The gate theta replaces each preset's own."
     )?;
     for (scenario, params) in [
-        (
-            "peppers in a breeze",
-            SynthParams::peppers as fn(u64) -> SynthParams,
-        ),
-        ("peppers on a still day", SynthParams::peppers_calm),
+        ("peppers in a breeze", Scenario::Peppers),
+        ("peppers on a still day", Scenario::PeppersCalm),
     ] {
         progress(&format!("table 3: {scenario}"));
         let seqs: Vec<SynthSequence> = (0..seeds)
-            .map(|s| generate(&SynthParams { frames, ..params(s) }))
+            .map(|s| {
+                generate(&SynthParams {
+                    frames,
+                    ..params.params(s)
+                })
+            })
             .collect();
         writeln!(
             md,

@@ -3,13 +3,14 @@
 //! Targets move with a constant velocity plus a sway (plants in a breeze, a vibrating mount),
 //! bounce off the image border, and are detected with a center and size jitter proportional to
 //! the box size, missed detections and false positives. Everything is drawn from one seeded
-//! ChaCha8 stream, so a seed names a sequence.
+//! ChaCha8 stream, so a seed names a sequence. The named scenarios are rows of one table,
+//! [`SCENARIOS`].
 
 use crate::mot::MotRow;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-/// How a sequence is generated.
+/// How a sequence is generated: the columns of [`SCENARIOS`] plus its length and seed.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SynthParams {
     pub frames: u32,
@@ -21,9 +22,8 @@ pub struct SynthParams {
     pub aspect: f64,
     /// Speed (px per frame) drawn uniformly from this range, in a random direction.
     pub speed_px: [f64; 2],
-    /// Sway amplitude in units of the box height, and its period range in frames.
-    pub sway_per_height: f64,
-    pub sway_period_frames: [f64; 2],
+    /// In units of the box height.
+    pub sway: Sway,
     /// Detection center noise std in units of the box height (each axis).
     pub jitter_per_height: f64,
     /// Detection width/height noise std as a fraction of the size.
@@ -33,74 +33,123 @@ pub struct SynthParams {
     pub seed: u64,
 }
 
-impl SynthParams {
-    /// Peppers in a breeze seen by the harvester camera (1280x720): small boxes, slow sway, a few
-    /// pixels of detector jitter.
-    pub fn peppers(seed: u64) -> Self {
-        Self {
-            frames: 300,
-            targets: 8,
-            image_px: [1280.0, 720.0],
-            height_px: [30.0, 60.0],
-            aspect: 1.0,
-            speed_px: [0.0, 0.5],
-            sway_per_height: 0.15,
-            sway_period_frames: [30.0, 90.0],
-            jitter_per_height: 0.03,
-            size_jitter: 0.05,
-            miss_probability: 0.05,
-            false_positives_per_frame: 0.1,
-            seed,
-        }
-    }
+/// A periodic sway: amplitude (in the unit of the generator) and the range its period (frames)
+/// is drawn from.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Sway {
+    pub amplitude: f64,
+    pub period_frames: [f64; 2],
+}
 
-    /// Peppers on a still day, the regime the paper's fixed `R = 1 px^2` was tuned for: sub-pixel
-    /// detector jitter and a sway of a few pixels.
-    pub fn peppers_calm(seed: u64) -> Self {
-        Self {
-            sway_per_height: 0.03,
-            jitter_per_height: 0.01,
-            size_jitter: 0.02,
-            ..Self::peppers(seed)
-        }
-    }
+/// One target's sway, drawn from a [`Sway`]: `amplitude * sin(2 pi t / period + phase)`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct SwayPhase {
+    pub period: f64,
+    pub phase: f64,
+}
 
-    /// Pedestrian-like boxes (MOTChallenge scale) with noisy detections.
-    pub fn pedestrians(seed: u64) -> Self {
-        Self {
-            frames: 300,
-            targets: 15,
-            image_px: [1920.0, 1080.0],
-            height_px: [80.0, 300.0],
-            aspect: 0.41,
-            speed_px: [0.5, 4.0],
-            sway_per_height: 0.0,
-            sway_period_frames: [30.0, 60.0],
-            jitter_per_height: 0.04,
-            size_jitter: 0.05,
-            miss_probability: 0.1,
-            false_positives_per_frame: 0.5,
-            seed,
-        }
+impl SwayPhase {
+    /// `(sin, cos)` of the sway's angle at frame `t`.
+    pub fn at(&self, t: f64) -> (f64, f64) {
+        (std::f64::consts::TAU * t / self.period + self.phase).sin_cos()
     }
+}
 
+/// The named image-plane scenarios of `pepper eval tracking`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Scenario {
+    /// Peppers in a breeze seen by the harvester camera: small boxes, slow sway, a few pixels
+    /// of detector jitter.
+    Peppers,
+    /// The same peppers on a still day, the regime the paper's fixed `R = 1 px^2` was tuned
+    /// for: sub-pixel detector jitter and a sway of a few pixels.
+    PeppersCalm,
     /// A dense cluster where boxes overlap often.
-    pub fn cluster(seed: u64) -> Self {
-        Self {
+    Cluster,
+    /// Pedestrian-like boxes (MOTChallenge scale) with noisy detections.
+    Pedestrians,
+}
+
+/// One row of [`SCENARIOS`], in the column order of its header.
+type Row = (
+    usize,
+    [f64; 2],
+    [f64; 2],
+    f64,
+    [f64; 2],
+    f64,
+    [f64; 2],
+    f64,
+    f64,
+    f64,
+    f64,
+);
+
+/// Every scenario, 300 frames each.
+#[rustfmt::skip]
+pub const SCENARIOS: [(Scenario, &str, Row); 4] = [
+    //                                      targets image px       box h px     w/h  speed px/f  sway/h sway period f jitter/h size miss FP/frame
+    (Scenario::Peppers,     "peppers",      (8,  [1280.0, 720.0], [30.0, 60.0], 1.0, [0.0, 0.5], 0.15, [30.0, 90.0], 0.03, 0.05, 0.05, 0.1)),
+    (Scenario::PeppersCalm, "peppers-calm", (8,  [1280.0, 720.0], [30.0, 60.0], 1.0, [0.0, 0.5], 0.03, [30.0, 90.0], 0.01, 0.02, 0.05, 0.1)),
+    (Scenario::Cluster,     "cluster",      (12, [640.0, 480.0], [50.0, 80.0], 1.0, [1.0, 3.0], 0.05, [30.0, 60.0], 0.03, 0.05, 0.05, 0.1)),
+    (Scenario::Pedestrians, "pedestrians",  (15, [1920.0, 1080.0], [80.0, 300.0], 0.41, [0.5, 4.0], 0.0, [30.0, 60.0], 0.04, 0.05, 0.1, 0.5)),
+];
+
+impl Scenario {
+    fn row(self) -> &'static (Scenario, &'static str, Row) {
+        // Every variant has a row (the table test checks it); Peppers is the first.
+        SCENARIOS.iter().find(|r| r.0 == self).unwrap_or(&SCENARIOS[0])
+    }
+
+    /// The short name (file and table names).
+    pub fn name(self) -> &'static str {
+        self.row().1
+    }
+
+    /// What the scenario is, for the report.
+    pub fn description(self) -> &'static str {
+        match self {
+            Scenario::Peppers => {
+                "8 peppers in a breeze, 1280x720, boxes 30-60 px, sway 0.15 h, jitter 0.03 h"
+            }
+            Scenario::PeppersCalm => {
+                "the same peppers on a still day: sway 0.03 h, jitter 0.01 h (sub-pixel)"
+            }
+            Scenario::Cluster => "12 targets in 640x480 moving 1-3 px/frame: boxes overlap often",
+            Scenario::Pedestrians => {
+                "15 pedestrian boxes (MOTChallenge scale), 0.5-4 px/frame, 10% misses, 0.5 FP/frame"
+            }
+        }
+    }
+
+    /// The sequence of `seed`.
+    pub fn params(self, seed: u64) -> SynthParams {
+        let (targets, image_px, height_px, aspect, speed_px, sway, period, jitter, size, miss, fp) =
+            self.row().2;
+        SynthParams {
             frames: 300,
-            targets: 12,
-            image_px: [640.0, 480.0],
-            height_px: [50.0, 80.0],
-            aspect: 1.0,
-            speed_px: [1.0, 3.0],
-            sway_per_height: 0.05,
-            sway_period_frames: [30.0, 60.0],
-            jitter_per_height: 0.03,
-            size_jitter: 0.05,
-            miss_probability: 0.05,
-            false_positives_per_frame: 0.1,
+            targets,
+            image_px,
+            height_px,
+            aspect,
+            speed_px,
+            sway: Sway {
+                amplitude: sway,
+                period_frames: period,
+            },
+            jitter_per_height: jitter,
+            size_jitter: size,
+            miss_probability: miss,
+            false_positives_per_frame: fp,
             seed,
         }
+    }
+}
+
+impl SynthParams {
+    /// [`Scenario::Pedestrians`] (the benchmark's sequence).
+    pub fn pedestrians(seed: u64) -> Self {
+        Scenario::Pedestrians.params(seed)
     }
 }
 
@@ -119,9 +168,8 @@ struct Target {
     pos: [f64; 2],
     vel: [f64; 2],
     h: f64,
-    sway_amp: f64,
-    sway_period: f64,
-    sway_phase: f64,
+    sway: SwayPhase,
+    /// Unit vector the sway moves along.
     sway_dir: [f64; 2],
 }
 
@@ -160,9 +208,10 @@ pub fn generate(p: &SynthParams) -> SynthSequence {
                 ],
                 vel: [speed * angle.cos(), speed * angle.sin()],
                 h,
-                sway_amp: p.sway_per_height * h,
-                sway_period: uniform(&mut rng, p.sway_period_frames),
-                sway_phase: rng.random_range(0.0..std::f64::consts::TAU),
+                sway: SwayPhase {
+                    period: uniform(&mut rng, p.sway.period_frames),
+                    phase: rng.random_range(0.0..std::f64::consts::TAU),
+                },
                 sway_dir: [sway_angle.cos(), sway_angle.sin()],
             }
         })
@@ -176,17 +225,9 @@ pub fn generate(p: &SynthParams) -> SynthSequence {
         for (id, t) in targets.iter_mut().enumerate() {
             let h = boxes[id];
             let w = h * p.aspect;
-            let s = t.sway_amp * (std::f64::consts::TAU * f as f64 / t.sway_period + t.sway_phase).sin();
+            let s = p.sway.amplitude * h * t.sway.at(f as f64).0;
             let c = [t.pos[0] + s * t.sway_dir[0], t.pos[1] + s * t.sway_dir[1]];
-            seq.gt.push(MotRow {
-                frame: f,
-                id: id as i64 + 1,
-                x_px: c[0] - w / 2.0,
-                y_px: c[1] - h / 2.0,
-                w_px: w,
-                h_px: h,
-                conf: 1.0,
-            });
+            seq.gt.push(MotRow::centered(f, id as i64 + 1, c, [w, h], 1.0));
             if !rng.random_bool(p.miss_probability.clamp(0.0, 1.0)) {
                 let dw = w * (1.0 + normal(&mut rng, p.size_jitter)).max(0.2);
                 let dh = h * (1.0 + normal(&mut rng, p.size_jitter)).max(0.2);
@@ -194,15 +235,8 @@ pub fn generate(p: &SynthParams) -> SynthSequence {
                     c[0] + normal(&mut rng, p.jitter_per_height * h),
                     c[1] + normal(&mut rng, p.jitter_per_height * h),
                 ];
-                seq.det.push(MotRow {
-                    frame: f,
-                    id: -1,
-                    x_px: dc[0] - dw / 2.0,
-                    y_px: dc[1] - dh / 2.0,
-                    w_px: dw,
-                    h_px: dh,
-                    conf: rng.random_range(0.5..1.0),
-                });
+                let conf = rng.random_range(0.5..1.0);
+                seq.det.push(MotRow::centered(f, -1, dc, [dw, dh], conf));
             }
             // Move, bouncing off the border.
             for a in 0..2 {
@@ -235,6 +269,12 @@ pub fn generate(p: &SynthParams) -> SynthSequence {
     seq
 }
 
+/// The crossing scenario of `pepper eval tracking`: 4 pairs of 50 px boxes passing each other
+/// at 10 px/frame, rows 0.2 box heights apart, 3 % jitter, 61 frames.
+pub fn crossing_eval(seed: u64) -> SynthSequence {
+    crossing(4, 61, 10.0, 50.0, 0.2, 0.03, seed)
+}
+
 /// Pairs of targets on the same row walking into each other and through: the boxes overlap for
 /// several frames, the case the motion cue exists for. The two rows are `offset_per_height`
 /// box heights apart; pairs are stacked vertically.
@@ -263,28 +303,12 @@ pub fn crossing(
                 let id = (2 * k + j) as i64 + 1;
                 let half = 0.5 * offset_per_height * h_px;
                 let yy = y + if j == 0 { half } else { -half };
-                seq.gt.push(MotRow {
-                    frame: f,
-                    id,
-                    x_px: x - w / 2.0,
-                    y_px: yy - h_px / 2.0,
-                    w_px: w,
-                    h_px,
-                    conf: 1.0,
-                });
+                seq.gt.push(MotRow::centered(f, id, [x, yy], [w, h_px], 1.0));
                 let dc = [
                     x + normal(&mut rng, jitter_per_height * h_px),
                     yy + normal(&mut rng, jitter_per_height * h_px),
                 ];
-                seq.det.push(MotRow {
-                    frame: f,
-                    id: -1,
-                    x_px: dc[0] - w / 2.0,
-                    y_px: dc[1] - h_px / 2.0,
-                    w_px: w,
-                    h_px,
-                    conf: 0.9,
-                });
+                seq.det.push(MotRow::centered(f, -1, dc, [w, h_px], 0.9));
             }
         }
     }
@@ -309,6 +333,15 @@ mod tests {
         }
         let c = generate(&SynthParams::pedestrians(6));
         assert_ne!(a.det, c.det);
+    }
+
+    #[test]
+    fn every_scenario_has_one_row() {
+        for (s, name, _) in SCENARIOS {
+            assert_eq!(s.name(), name);
+            assert_eq!(SCENARIOS.iter().filter(|r| r.0 == s).count(), 1, "{name}");
+            assert_eq!(s.params(3).seed, 3);
+        }
     }
 
     #[test]

@@ -4,7 +4,8 @@
 //! boxes. One frame is rendered at a time into caller-owned buffers.
 
 use crate::camera::project_point_px;
-use pepper_shared_types::{Detection, DistortionModel, Intrinsics, PixelBox};
+use crate::synth::{normal, Sway, SwayPhase};
+use pepper_shared_types::{Detection, Intrinsics, PixelBox};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -16,9 +17,8 @@ pub struct Scene3dParams {
     pub height_px: u32,
     /// Junction depths are drawn from this range, mm.
     pub depth_mm: [f64; 2],
-    /// Sway amplitude (mm, x and y) and period range (frames).
-    pub sway_mm: f64,
-    pub sway_period_frames: [f64; 2],
+    /// Sway amplitude (mm; full in x, half in y, a fifth in z).
+    pub sway: Sway,
     /// Depth noise std at 1 m, mm; it grows with the square of the depth (stereo).
     pub depth_noise_at_1m_mm: f64,
     /// Probability that a depth pixel on a target reads 0.
@@ -43,8 +43,10 @@ impl Scene3dParams {
             width_px: 640,
             height_px: 480,
             depth_mm: [350.0, 800.0],
-            sway_mm: 6.0,
-            sway_period_frames: [45.0, 120.0],
+            sway: Sway {
+                amplitude: 6.0,
+                period_frames: [45.0, 120.0],
+            },
             depth_noise_at_1m_mm: 6.0,
             hole_probability: 0.1,
             outlier_probability: 0.08,
@@ -59,22 +61,13 @@ impl Scene3dParams {
 
 /// A D435i color stream at 640x480 (no distortion: the synthetic image is ideal).
 pub fn intrinsics_640x480() -> Intrinsics {
-    Intrinsics {
-        fx_px: 612.0,
-        fy_px: 611.0,
-        cx_px: 321.0,
-        cy_px: 238.5,
-        coeffs: [0.0; 5],
-        model: DistortionModel::None as u32,
-        _pad: 0,
-    }
+    Intrinsics::pinhole([612.0, 611.0], [321.0, 238.5])
 }
 
 #[derive(Debug, Clone)]
 struct Junction {
     rest_mm: [f64; 3],
-    period: f64,
-    phase: f64,
+    sway: SwayPhase,
 }
 
 /// One frame's truth and observations.
@@ -99,12 +92,6 @@ pub struct Scene3d {
     frame: u64,
 }
 
-fn normal(rng: &mut ChaCha8Rng, std: f64) -> f64 {
-    let u1: f64 = 1.0 - rng.random::<f64>();
-    let u2: f64 = rng.random();
-    std * (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
-}
-
 impl Scene3d {
     pub fn new(params: Scene3dParams) -> Self {
         let mut rng = ChaCha8Rng::seed_from_u64(params.seed);
@@ -126,8 +113,10 @@ impl Scene3d {
                 let z = rng.random_range(params.depth_mm[0]..params.depth_mm[1]);
                 Junction {
                     rest_mm: [(u - k.cx_px) * z / k.fx_px, (v - k.cy_px) * z / k.fy_px, z],
-                    period: rng.random_range(params.sway_period_frames[0]..params.sway_period_frames[1]),
-                    phase: rng.random_range(0.0..std::f64::consts::TAU),
+                    sway: SwayPhase {
+                        period: rng.random_range(params.sway.period_frames[0]..params.sway.period_frames[1]),
+                        phase: rng.random_range(0.0..std::f64::consts::TAU),
+                    },
                 }
             })
             .collect();
@@ -155,12 +144,12 @@ impl Scene3d {
             px.copy_from_slice(&p.background_mm.to_le_bytes());
         }
         for (i, j) in self.junctions.iter().enumerate() {
-            let s = (std::f64::consts::TAU * t / j.period + j.phase).sin();
-            let c = (std::f64::consts::TAU * t / j.period + j.phase).cos();
+            let (s, c) = j.sway.at(t);
+            let a = p.sway.amplitude;
             let truth = [
-                j.rest_mm[0] + p.sway_mm * s,
-                j.rest_mm[1] + 0.5 * p.sway_mm * c,
-                j.rest_mm[2] + 0.2 * p.sway_mm * s,
+                j.rest_mm[0] + a * s,
+                j.rest_mm[1] + 0.5 * a * c,
+                j.rest_mm[2] + 0.2 * a * s,
             ];
             out.truth_mm.push(truth);
             let Some(uv) = project_point_px(&self.intrinsics, truth) else {
@@ -198,12 +187,7 @@ impl Scene3d {
             );
             let half = hb * (1.0 + normal(&mut self.rng, 0.03));
             out.detections.push(Detection {
-                bbox: PixelBox {
-                    x_min_px: (cx - half) as f32,
-                    y_min_px: (cy - half) as f32,
-                    x_max_px: (cx + half) as f32,
-                    y_max_px: (cy + half) as f32,
-                },
+                bbox: PixelBox::around([cx, cy], [half, half]),
                 confidence: 0.9,
                 class_id: 0,
             });

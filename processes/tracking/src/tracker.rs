@@ -413,6 +413,11 @@ mod tests {
         }
     }
 
+    /// Two 40 px boxes 200 px apart.
+    fn two_boxes() -> [Detection; 2] {
+        [det(100.0, 100.0, 40.0, 40.0), det(300.0, 100.0, 40.0, 40.0)]
+    }
+
     fn tracker(preset: TrackingPreset) -> Tracker {
         Tracker::new(&TrackingConfig::preset(preset), 3).expect("valid")
     }
@@ -420,13 +425,7 @@ mod tests {
     #[test]
     fn detections_start_tracks_with_epoch_ids() {
         let mut t = tracker(TrackingPreset::Paper);
-        let st = t
-            .step(
-                &[det(100.0, 100.0, 40.0, 40.0), det(300.0, 100.0, 40.0, 40.0)],
-                1.0,
-                None,
-            )
-            .expect("step");
+        let st = t.step(&two_boxes(), 1.0, None).expect("step");
         assert_eq!(st.born, 2);
         let ids: Vec<u64> = t.tracks().iter().map(|x| x.id).collect();
         assert_eq!(ids, vec![(3u64 << 32) | 1, (3u64 << 32) | 2]);
@@ -441,13 +440,7 @@ mod tests {
         for preset in TrackingPreset::ALL {
             let mut t = tracker(preset);
             for _ in 0..50 {
-                let st = t
-                    .step(
-                        &[det(100.0, 100.0, 40.0, 40.0), det(300.0, 100.0, 40.0, 40.0)],
-                        1.0,
-                        None,
-                    )
-                    .expect("step");
+                let st = t.step(&two_boxes(), 1.0, None).expect("step");
                 assert_eq!(st.born + st.matched, 2);
             }
             assert_eq!(t.tracks().len(), 2, "{preset}");
