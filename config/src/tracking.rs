@@ -4,10 +4,13 @@
 //! overrides the preset's value for that key:
 //!
 //! - `default`: the paper's algorithm with a noise model that scales with the box, IoU against
-//!   the predicted box with a gate of 0.3, a matching cascade, the Hampel outlier rule and
-//!   stability over 5 frames (see `docs/tracking.md`, "Beyond the paper").
+//!   the predicted box with a gate of 0.3, one global assignment then a recovery by IoU,
+//!   confirmation after 2 matches, tracks kept in the robot base frame, a junction depth that
+//!   looks past an occluding leaf, the Hampel outlier rule and stability over 5 frames (see
+//!   `docs/tracking.md`, "Beyond the paper").
 //! - `paper`: the paper's exact setting (section 2.4, Algorithm 1): fixed `Q = 0.01 I4`,
-//!   `R = I2`, IoU against the previous box, 3-sigma rejection, stability over two frames.
+//!   `R = I2`, IoU against the previous box, image-plane tracks, the median depth at the box
+//!   center, 3-sigma rejection, stability over two frames.
 //!
 //! The serialised form (`pepper config show`) lists every effective value, so it parses back to
 //! the same configuration.
@@ -98,6 +101,31 @@ pub enum AssociationOrder {
     Cascade,
 }
 
+/// Where a track's junction is kept between frames.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StateFrame {
+    /// The image plane only (the paper): a camera motion moves every track off its target.
+    Image,
+    /// The robot base frame, for frames with a valid camera pose: each track's junction is a
+    /// base-frame point carried into every new view through `base_T_camera` (predicted box,
+    /// Mahalanobis gate in the new view); a track out of the view, or not seen from near the
+    /// camera's current position, is not aged. Without a pose it behaves as `image`.
+    Base,
+}
+
+/// How a track's junction depth is read from the depth inside its box.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum JunctionDepth {
+    /// The median depth in a window around the filtered center (Algorithm 1 line 19).
+    CenterMedian,
+    /// The center median, unless a nearer surface (a leaf) covers the center: then the
+    /// farthest surface of the box's lower half, where the pericarp the junction sits on hangs
+    /// (docs/tracking.md, "A picking point that sees past the leaf").
+    BehindOccluder,
+}
+
 /// How outliers are removed from a track's 3D history (paper Eqs. 22-24).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -142,11 +170,33 @@ pub struct TrackingConfig {
     pub association: AssociationOrder,
     /// Associate by IoU alone (the paper's baseline in Table 4).
     pub iou_only: bool,
+    /// After the fused assignment, offer the detections left over to the tracks left over by
+    /// IoU alone (against the predicted box, same gate): a detection that the motion gate
+    /// refused re-acquires its coasting track instead of starting a duplicate.
+    pub recover_by_iou: bool,
     pub kalman: KalmanConfig,
     /// Frames a track survives without a match.
     pub max_frames_missing: u32,
+    /// Matches before a track is confirmed; a track not yet confirmed is dropped at its first
+    /// miss, and the offline tracker writes confirmed tracks only (1: every track at birth).
+    pub min_hits: u32,
+    /// Where the junction is kept between frames.
+    pub state_frame: StateFrame,
+    /// `base` frame: a miss counts against a track only while the camera is within this
+    /// distance (mm) and angle (degrees) of a camera pose the track was seen from.
+    pub same_view_mm: f64,
+    pub same_view_deg: f64,
     /// Depth window (pixels per side) around the filtered center for the median depth.
     pub depth_window_px: u32,
+    /// How the junction depth is read.
+    pub junction_depth: JunctionDepth,
+    /// `behind_occluder`: depths at least this far apart with nothing between are two
+    /// surfaces (mm), and a surface needs this share of the lower half's valid pixels.
+    pub surface_gap_mm: f64,
+    pub surface_min_share: f64,
+    /// `behind_occluder`: a surface more than this (mm) behind the center reading is the
+    /// background beside the fruit, not the fruit behind a leaf of its own plant.
+    pub occluder_max_gap_mm: f64,
     /// Length of the per-track 3D history queue (Algorithm 1 `window_len`).
     pub window_len: usize,
     /// Points needed before outlier rejection runs (Algorithm 1 `N`).
@@ -183,6 +233,7 @@ impl TrackingConfig {
             iou_box: IouBox::Last,
             association: AssociationOrder::Global,
             iou_only: false,
+            recover_by_iou: false,
             kalman: KalmanConfig {
                 noise_model: NoiseModel::Fixed,
                 q: 0.01,
@@ -193,7 +244,15 @@ impl TrackingConfig {
                 p0_velocity: 1000.0,
             },
             max_frames_missing: 10,
+            min_hits: 1,
+            state_frame: StateFrame::Image,
+            same_view_mm: 50.0,
+            same_view_deg: 10.0,
             depth_window_px: 2,
+            junction_depth: JunctionDepth::CenterMedian,
+            surface_gap_mm: 10.0,
+            surface_min_share: 0.05,
+            occluder_max_gap_mm: 100.0,
             window_len: 10,
             min_history: 3,
             outlier_rejection: OutlierRejection::ThreeSigma,
@@ -214,7 +273,13 @@ impl TrackingConfig {
                 // percent of their size (docs/tracking.md, "Beyond the paper").
                 iou_gate: 0.3,
                 iou_box: IouBox::Predicted,
-                association: AssociationOrder::Cascade,
+                // One global assignment: on pedestrian sequences the cascade gave a coasting
+                // track's detection to a neighbour seen a frame ago (docs/tracking.md).
+                association: AssociationOrder::Global,
+                recover_by_iou: true,
+                min_hits: 2,
+                state_frame: StateFrame::Base,
+                junction_depth: JunctionDepth::BehindOccluder,
                 kalman: KalmanConfig {
                     noise_model: NoiseModel::BoxHeight,
                     ..paper.kalman
@@ -250,7 +315,18 @@ impl TrackingConfig {
         v.range_f64_open_low("tracking.kalman.p0_position", k.p0_position, 0.0, 1e9);
         v.range_f64_open_low("tracking.kalman.p0_velocity", k.p0_velocity, 0.0, 1e9);
         v.range_u32("tracking.max_frames_missing", self.max_frames_missing, 0, 10_000);
+        v.range_u32("tracking.min_hits", self.min_hits, 1, 1000);
+        v.range_f64_open_low("tracking.same_view_mm", self.same_view_mm, 0.0, 10_000.0);
+        v.range_f64_open_low("tracking.same_view_deg", self.same_view_deg, 0.0, 180.0);
         v.range_u32("tracking.depth_window_px", self.depth_window_px, 0, 32);
+        v.range_f64_open_low("tracking.surface_gap_mm", self.surface_gap_mm, 0.0, 1000.0);
+        v.range_f64("tracking.surface_min_share", self.surface_min_share, 0.0, 1.0);
+        v.range_f64_open_low(
+            "tracking.occluder_max_gap_mm",
+            self.occluder_max_gap_mm,
+            0.0,
+            10_000.0,
+        );
         v.range_usize("tracking.window_len", self.window_len, 1, 1000);
         v.range_usize("tracking.min_history", self.min_history, 1, 1000);
         if self.min_history > self.window_len {
@@ -308,10 +384,19 @@ struct TrackingConfigFile {
     iou_box: Option<IouBox>,
     association: Option<AssociationOrder>,
     iou_only: Option<bool>,
+    recover_by_iou: Option<bool>,
     #[serde(default)]
     kalman: KalmanConfigFile,
     max_frames_missing: Option<u32>,
+    min_hits: Option<u32>,
+    state_frame: Option<StateFrame>,
+    same_view_mm: Option<f64>,
+    same_view_deg: Option<f64>,
     depth_window_px: Option<u32>,
+    junction_depth: Option<JunctionDepth>,
+    surface_gap_mm: Option<f64>,
+    surface_min_share: Option<f64>,
+    occluder_max_gap_mm: Option<f64>,
     window_len: Option<usize>,
     min_history: Option<usize>,
     outlier_rejection: Option<OutlierRejection>,
@@ -351,6 +436,7 @@ impl From<TrackingConfigFile> for TrackingConfig {
             iou_box: f.iou_box.unwrap_or(base.iou_box),
             association: f.association.unwrap_or(base.association),
             iou_only: f.iou_only.unwrap_or(base.iou_only),
+            recover_by_iou: f.recover_by_iou.unwrap_or(base.recover_by_iou),
             kalman: KalmanConfig {
                 noise_model: k.noise_model.unwrap_or(bk.noise_model),
                 q: k.q.unwrap_or(bk.q),
@@ -361,7 +447,15 @@ impl From<TrackingConfigFile> for TrackingConfig {
                 p0_velocity: k.p0_velocity.unwrap_or(bk.p0_velocity),
             },
             max_frames_missing: f.max_frames_missing.unwrap_or(base.max_frames_missing),
+            min_hits: f.min_hits.unwrap_or(base.min_hits),
+            state_frame: f.state_frame.unwrap_or(base.state_frame),
+            same_view_mm: f.same_view_mm.unwrap_or(base.same_view_mm),
+            same_view_deg: f.same_view_deg.unwrap_or(base.same_view_deg),
             depth_window_px: f.depth_window_px.unwrap_or(base.depth_window_px),
+            junction_depth: f.junction_depth.unwrap_or(base.junction_depth),
+            surface_gap_mm: f.surface_gap_mm.unwrap_or(base.surface_gap_mm),
+            surface_min_share: f.surface_min_share.unwrap_or(base.surface_min_share),
+            occluder_max_gap_mm: f.occluder_max_gap_mm.unwrap_or(base.occluder_max_gap_mm),
             window_len: f.window_len.unwrap_or(base.window_len),
             min_history: f.min_history.unwrap_or(base.min_history),
             outlier_rejection: f.outlier_rejection.unwrap_or(base.outlier_rejection),
@@ -402,6 +496,9 @@ mod tests {
         assert_eq!(c.association, AssociationOrder::Global);
         assert_eq!(c.outlier_rejection, OutlierRejection::ThreeSigma);
         assert!(c.sample_missing_tracks);
+        assert!(!c.recover_by_iou);
+        assert_eq!((c.min_hits, c.state_frame), (1, StateFrame::Image));
+        assert_eq!(c.junction_depth, JunctionDepth::CenterMedian);
         assert_eq!(
             (c.smoothing_alpha, c.stable_std_mm, c.stable_frames),
             (0.7, 5.0, 2)
@@ -414,7 +511,10 @@ mod tests {
         assert_eq!(c, TrackingConfig::preset(TrackingPreset::Default));
         assert_eq!(c.kalman.noise_model, NoiseModel::BoxHeight);
         assert_eq!(c.iou_box, IouBox::Predicted);
-        assert_eq!(c.association, AssociationOrder::Cascade);
+        assert_eq!(c.association, AssociationOrder::Global);
+        assert!(c.recover_by_iou);
+        assert_eq!((c.min_hits, c.state_frame), (2, StateFrame::Base));
+        assert_eq!(c.junction_depth, JunctionDepth::BehindOccluder);
         assert_eq!(c.iou_gate, 0.3);
         // The paper's other association constants are shared by both presets.
         assert_eq!(c.mahalanobis_gate, 9.210);

@@ -20,7 +20,8 @@ pub use reject::*;
 pub use services::*;
 
 /// Bumped whenever the layout or meaning of any message changes.
-pub const FORMAT_VERSION: u32 = 1;
+/// 2: tracks carry the base-frame picking point and its confidence.
+pub const FORMAT_VERSION: u32 = 2;
 
 /// A row-major 4x4 homogeneous transform, `a_T_b` maps points in frame `b` to frame `a`.
 pub type Transform4 = [f64; 16];

@@ -160,7 +160,20 @@ pub const TRACK_FLAG_STABLE: u32 = 1 << 0;
 pub const TRACK_FLAG_HAS_RAW_POINT: u32 = 1 << 1;
 /// Track flag: `point_smoothed_camera_mm` holds a smoothed point.
 pub const TRACK_FLAG_HAS_SMOOTHED_POINT: u32 = 1 << 2;
-const TRACK_FLAGS_KNOWN: u32 = TRACK_FLAG_STABLE | TRACK_FLAG_HAS_RAW_POINT | TRACK_FLAG_HAS_SMOOTHED_POINT;
+/// Track flag: `point_base_mm` holds the smoothed point in the robot base frame, kept by the
+/// tracker across camera motion (the frames it came from had a valid camera pose).
+pub const TRACK_FLAG_HAS_BASE_POINT: u32 = 1 << 3;
+/// Track flag: this frame's depth was read behind a nearer surface (a leaf) that covers the
+/// box center: the junction is occluded from this viewpoint.
+pub const TRACK_FLAG_OCCLUDED: u32 = 1 << 4;
+/// Track flag: confirmed (matched in enough frames to count as a target, not a one-off).
+pub const TRACK_FLAG_CONFIRMED: u32 = 1 << 5;
+const TRACK_FLAGS_KNOWN: u32 = TRACK_FLAG_STABLE
+    | TRACK_FLAG_HAS_RAW_POINT
+    | TRACK_FLAG_HAS_SMOOTHED_POINT
+    | TRACK_FLAG_HAS_BASE_POINT
+    | TRACK_FLAG_OCCLUDED
+    | TRACK_FLAG_CONFIRMED;
 
 /// One tracked junction.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Pod, Zeroable, ZeroCopySend)]
@@ -175,6 +188,15 @@ pub struct Track {
     pub point_raw_camera_mm: [f32; 3],
     /// 3-sigma-filtered, exponentially smoothed point in the camera frame.
     pub point_smoothed_camera_mm: [f32; 3],
+    /// The smoothed point in the robot base frame (`TRACK_FLAG_HAS_BASE_POINT`): the point
+    /// planning aims at. With a moving camera it is the filtered state itself; the camera-frame
+    /// point is this one seen from the list's `base_T_camera`.
+    pub point_base_mm: [f32; 3],
+    /// How far the picking point can be trusted, 0..=1 (0 without a point): the share of the
+    /// box's lower half that showed the surface the depth was read from, smoothed over the
+    /// frames with depth, halved while the point is not stable (docs/tracking.md).
+    pub point_confidence: f32,
+    /// The detector's confidence of the last matched detection.
     pub confidence: f32,
     /// A [`TrackState`] value.
     pub state: u32,
@@ -249,8 +271,13 @@ impl TrackList {
             v.extend_from_slice(&t.center_filtered_px);
             v.extend_from_slice(&t.point_raw_camera_mm);
             v.extend_from_slice(&t.point_smoothed_camera_mm);
+            v.extend_from_slice(&t.point_base_mm);
+            v.push(t.point_confidence);
             if !all_finite_f32(&v) {
                 return Err(RejectReason::NonFinite);
+            }
+            if !(0.0..=1.0).contains(&t.point_confidence) {
+                return Err(RejectReason::OutOfRange);
             }
         }
         Ok(())
@@ -867,6 +894,17 @@ mod tests {
         l.tracks[0].point_smoothed_camera_mm[2] = f32::INFINITY;
         assert_eq!(l.validate(), Err(RejectReason::NonFinite));
         l.tracks[0].point_smoothed_camera_mm[2] = 500.0;
+        l.tracks[0].point_base_mm[0] = f32::NAN;
+        assert_eq!(l.validate(), Err(RejectReason::NonFinite));
+        l.tracks[0].point_base_mm[0] = 100.0;
+        l.tracks[0].point_confidence = 1.5;
+        assert_eq!(l.validate(), Err(RejectReason::OutOfRange));
+        l.tracks[0].point_confidence = 0.8;
+        l.tracks[0].flags = TRACK_FLAG_HAS_BASE_POINT | TRACK_FLAG_OCCLUDED | TRACK_FLAG_CONFIRMED;
+        assert_eq!(l.validate(), Ok(()));
+        l.tracks[0].flags = 1 << 6;
+        assert_eq!(l.validate(), Err(RejectReason::UnknownEnumValue));
+        l.tracks[0].flags = 0;
         l.frame_flags = crate::FRAME_FLAG_POSE_VALID;
         l.base_T_camera = [0.0; 16];
         assert_eq!(l.validate(), Err(RejectReason::BadTransform));

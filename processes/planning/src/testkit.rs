@@ -73,6 +73,8 @@ pub fn track(track_id: u64, camera_mm: [f64; 3], stable: bool) -> Track {
         center_filtered_px: [120.0, 120.0],
         point_raw_camera_mm: p,
         point_smoothed_camera_mm: p,
+        point_base_mm: [0.0; 3],
+        point_confidence: 0.0,
         confidence: 0.9,
         state: TrackState::Tracked as u32,
         flags,

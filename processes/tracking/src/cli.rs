@@ -148,6 +148,50 @@ mod tests {
         assert_eq!(c.track.sequence, Some(PathBuf::from("dir")));
     }
 
+    /// `--iou-only` takes effect: a crafted file where IoU alone and the fused cost pick
+    /// different detections for the track (see `tracker::tests`), written differently.
+    #[test]
+    fn iou_only_flag_changes_the_association() {
+        let det = tmp("crafted.txt");
+        let mut text = String::new();
+        for f in 1..=30 {
+            text += &format!("{f},-1,80,80,40,40,0.9\n");
+        }
+        // a: on the track's center, larger (IoU 0.44); b: its size, 12 px off (IoU 0.54).
+        text += "31,-1,70,70,60,60,0.9\n31,-1,92,80,40,40,0.9\n";
+        std::fs::write(&det, text).expect("write");
+        let run = |iou_only: bool| {
+            let out = tmp(if iou_only { "iou.txt" } else { "fusion.txt" });
+            let args = TrackArgs {
+                det: Some(det.clone()),
+                sequence: None,
+                out: out.clone(),
+                iou_only,
+                config: None,
+                preset: Some(TrackingPreset::Default),
+                min_confidence: None,
+            };
+            run_track(&args).expect("runs");
+            let rows = read_mot(&out).expect("results");
+            let last = rows.iter().find(|r| r.frame == 31 && r.id == 1).copied();
+            (
+                std::fs::read_to_string(&out).expect("written"),
+                last.expect("track 1 in frame 31"),
+            )
+        };
+        let (fusion, f31) = run(false);
+        let (iou, i31) = run(true);
+        assert_ne!(fusion, iou, "--iou-only must change the result");
+        assert!(
+            (f31.w_px - 60.0).abs() < 1e-6,
+            "fusion took the box on the track: {f31:?}"
+        );
+        assert!(
+            (i31.w_px - 40.0).abs() < 1e-6,
+            "IoU alone took the shifted box: {i31:?}"
+        );
+    }
+
     #[test]
     fn runs_end_to_end_on_files() {
         let det = tmp("det.txt");

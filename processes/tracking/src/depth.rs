@@ -1,6 +1,6 @@
 //! The depth plane of a frame and the median depth around a pixel (Algorithm 1 line 19).
 
-use pepper_shared_types::{FrameView, Intrinsics, DEPTH_BYTES_PER_PIXEL, FRAME_FLAG_DEPTH_ALIGNED};
+use pepper_shared_types::{FrameView, Intrinsics, PixelBox, DEPTH_BYTES_PER_PIXEL, FRAME_FLAG_DEPTH_ALIGNED};
 
 /// Why a depth plane cannot be used.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
@@ -129,6 +129,182 @@ impl<'a> DepthInput<'a> {
             }
         }
         median(scratch)
+    }
+
+    /// The valid depths (mm, sorted) of the rows of `bbox` from `from_y_px` down, clipped to
+    /// the image, into `out`.
+    pub fn box_depths_mm(
+        &self,
+        bbox: &PixelBox,
+        from_y_px: f64,
+        min_mm: f64,
+        max_mm: f64,
+        out: &mut Vec<f64>,
+    ) {
+        out.clear();
+        let (w, h) = (self.plane.width as f64, self.plane.height as f64);
+        let clip = |v: f64, hi: f64| if v.is_finite() { v.clamp(0.0, hi) } else { 0.0 };
+        let x0 = clip(bbox.x_min_px as f64, w).floor() as u32;
+        let x1 = clip(bbox.x_max_px as f64, w).ceil() as u32;
+        let y0 = clip(from_y_px.max(bbox.y_min_px as f64), h).floor() as u32;
+        let y1 = clip(bbox.y_max_px as f64, h).ceil() as u32;
+        let mm_per_unit = self.depth_scale_m * 1000.0;
+        for y in y0..y1.min(self.plane.height) {
+            for x in x0..x1.min(self.plane.width) {
+                let u = self.plane.units(x, y);
+                let mm = u as f64 * mm_per_unit;
+                if u != 0 && mm >= min_mm && mm <= max_mm {
+                    out.push(mm);
+                }
+            }
+        }
+        out.sort_unstable_by(f64::total_cmp);
+    }
+
+    /// The depth of the surface a junction sits on, looking past what covers it: the median
+    /// around the center (as [`Self::median_depth_mm`]) when it lies on the farthest surface
+    /// of the box's lower half (the pericarp hangs below the junction, so the background can
+    /// only show above the fruit's shoulders), else that surface's median: the center then
+    /// reads something in front of the fruit (a leaf) or a gap beside it. A surface needs
+    /// `rule.min_share` of the lower half's valid pixels; surfaces are `rule.gap_mm` apart; a
+    /// surface more than `rule.max_behind_mm` behind the center reading is background.
+    pub fn junction_surface_mm(
+        &self,
+        center_px: [f64; 2],
+        bbox: &PixelBox,
+        rule: &SurfaceRule,
+        scratch: &mut SurfaceScratch,
+    ) -> Option<SurfaceReading> {
+        let (range_mm, gap_mm) = (rule.range_mm, rule.gap_mm);
+        let center = self.median_depth_mm(
+            center_px,
+            rule.window_px,
+            range_mm[0],
+            range_mm[1],
+            &mut scratch.values,
+        );
+        self.box_depths_mm(bbox, center_px[1], range_mm[0], range_mm[1], &mut scratch.values);
+        // Too few pixels to see surfaces in: the center alone.
+        if scratch.values.len() < 16 {
+            return center.map(|depth_mm| SurfaceReading {
+                depth_mm,
+                share: 0.0,
+                behind_occluder: false,
+            });
+        }
+        surfaces(
+            &scratch.values,
+            0.5 * gap_mm,
+            &mut scratch.bins,
+            &mut scratch.surfaces,
+        );
+        let plausible = |s: &&(f64, f64, f64, f64)| {
+            s.3 >= rule.min_share && center.is_none_or(|c| s.2 - c <= rule.max_behind_mm)
+        };
+        let Some(&(near, far, median, share)) = scratch.surfaces.iter().rev().find(plausible) else {
+            return center.map(|depth_mm| SurfaceReading {
+                depth_mm,
+                share: 0.0,
+                behind_occluder: false,
+            });
+        };
+        let tol = 0.5 * gap_mm;
+        Some(match center {
+            Some(c) if c >= near - tol && c <= far + tol => SurfaceReading {
+                depth_mm: c,
+                share,
+                behind_occluder: false,
+            },
+            c => SurfaceReading {
+                depth_mm: median,
+                share,
+                behind_occluder: c.is_some_and(|c| c < near - tol),
+            },
+        })
+    }
+}
+
+/// The parameters of [`DepthInput::junction_surface_mm`] (from the tracking config).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SurfaceRule {
+    pub window_px: u32,
+    pub range_mm: [f64; 2],
+    pub gap_mm: f64,
+    pub min_share: f64,
+    pub max_behind_mm: f64,
+}
+
+/// Buffers of [`DepthInput::junction_surface_mm`], reused between frames.
+#[derive(Debug, Clone, Default)]
+pub struct SurfaceScratch {
+    values: Vec<f64>,
+    bins: Vec<u32>,
+    surfaces: Vec<(f64, f64, f64, f64)>,
+}
+
+/// The junction depth read from a track's box (`junction_depth = "behind_occluder"`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SurfaceReading {
+    /// The depth of the surface the junction sits on, mm (before
+    /// `junction_behind_surface_mm`).
+    pub depth_mm: f64,
+    /// The share (0..=1) of the valid pixels of the box's lower half on that surface.
+    pub share: f64,
+    /// A nearer surface covered the box center and was rejected.
+    pub behind_occluder: bool,
+}
+
+/// Surfaces of a set of depths: runs of histogram bins (`bin_mm` wide) holding at least 1 %
+/// of the values, a single emptier bin bridged (so two surfaces need a gap of two bins).
+/// Returns `(near_mm, far_mm, median_mm, share)` per surface, nearest first, into `out`.
+/// `values` must be sorted ascending.
+pub fn surfaces(values: &[f64], bin_mm: f64, bins: &mut Vec<u32>, out: &mut Vec<(f64, f64, f64, f64)>) {
+    out.clear();
+    let (Some(&lo), Some(&hi)) = (values.first(), values.last()) else {
+        return;
+    };
+    let n = values.len();
+    let nb = (((hi - lo) / bin_mm) as usize + 1).min(1 << 16);
+    bins.clear();
+    bins.resize(nb, 0);
+    for v in values {
+        bins[(((v - lo) / bin_mm) as usize).min(nb - 1)] += 1;
+    }
+    let min_count = ((n as f64 * 0.01).ceil() as u32).max(1);
+    let occupied = |i: usize| bins[i] >= min_count;
+    let mut i = 0;
+    while i < nb {
+        if !occupied(i) {
+            i += 1;
+            continue;
+        }
+        let mut last = i;
+        let mut j = i + 1;
+        while j < nb && (occupied(j) || j - last <= 1) {
+            if occupied(j) {
+                last = j;
+            }
+            j += 1;
+        }
+        let (near, far) = (lo + i as f64 * bin_mm, lo + (last + 1) as f64 * bin_mm);
+        // Values of the run: a contiguous slice of the sorted input.
+        let a = values.partition_point(|v| *v < near);
+        let b = if last + 1 == nb {
+            n
+        } else {
+            values.partition_point(|v| *v < far)
+        };
+        if b > a {
+            let run = &values[a..b];
+            let m = run.len() / 2;
+            let median = if run.len() % 2 == 1 {
+                run[m]
+            } else {
+                0.5 * (run[m - 1] + run[m])
+            };
+            out.push((near, far, median, run.len() as f64 / n as f64));
+        }
+        i = last + 1;
     }
 }
 

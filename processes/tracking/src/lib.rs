@@ -7,6 +7,7 @@
 //! - [`assoc`]: IoU, the cost matrix and the global assignment.
 //! - [`tracker`]: Algorithm 1, the track lifecycle and the wire form of tracks.
 //! - [`camera`], [`depth`], [`point`]: back-projection, median depth, the 3D filter chain.
+//! - [`view`]: the camera pose and projection of a frame (the base state frame).
 //! - [`ids`]: track ids unique across restarts.
 //! - [`mot`], [`offline`], [`cli`]: MOTChallenge files and `pepper track` ([`cli::TrackArgs`],
 //!   [`cli::run_track`]).
@@ -29,6 +30,7 @@ pub mod stage;
 pub mod synth;
 pub mod synth3d;
 pub mod tracker;
+pub mod view;
 
 pub use cli::{run_track, TrackArgs};
 pub use report::{run_eval_tracking, EvalTrackingArgs};

@@ -21,7 +21,8 @@ pub struct OfflineSummary {
 /// Tracks every frame `1..=last` of `rows` (frames without a row have no detections) and returns
 /// the result rows: one per track matched in a frame, with the track's filtered box and the
 /// matched detection's confidence as written in the file. Tracks that are only predicted in a
-/// frame are not written (a standard evaluator would count them as false positives).
+/// frame, and tracks not yet confirmed (`min_hits`), are not written (a standard evaluator
+/// would count them as false positives).
 pub fn track_mot_rows(
     rows: &[MotRow],
     cfg: &TrackingConfig,
@@ -51,7 +52,7 @@ pub fn track_mot_rows(
         summary.detections_rejected += u64::from(st.detections_rejected);
         summary.tracks_born += u64::from(st.born);
         for t in tracker.tracks() {
-            if t.state != TrackState::Tracked {
+            if t.state != TrackState::Tracked || !t.confirmed {
                 continue;
             }
             let Some(di) = t.detection_index else { continue };
@@ -104,7 +105,8 @@ mod tests {
         assert_eq!(summary.frames, 21);
         assert_eq!(summary.detections_filtered, 1);
         assert_eq!(summary.tracks_born, 2);
-        assert_eq!(out.len(), 38);
+        // 19 frames of each box, less the first: a track is written once confirmed (2 hits).
+        assert_eq!(out.len(), 36);
         let ids: std::collections::BTreeSet<i64> = out.iter().map(|r| r.id).collect();
         assert_eq!(ids.len(), 2);
         assert!(out.iter().all(|r| r.frame != 10 && r.frame != 21));

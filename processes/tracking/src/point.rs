@@ -17,8 +17,10 @@
 //! moving plant) the new positions count as outliers until they are half the window.
 
 use crate::camera::deproject_pixel_mm;
-use crate::depth::{median, DepthInput};
-use pepper_config::{OutlierRejection, TrackingConfig};
+use crate::depth::{median, DepthInput, SurfaceRule, SurfaceScratch};
+use crate::view::Pose;
+use pepper_config::{JunctionDepth, OutlierRejection, TrackingConfig};
+use pepper_shared_types::PixelBox;
 use std::collections::VecDeque;
 
 /// 1 / Phi^-1(3/4): the MAD of a normal distribution times this is its sigma.
@@ -31,8 +33,13 @@ pub struct PointUpdate {
     pub depth_mm: Option<f64>,
     /// This frame's back-projection, camera frame, mm.
     pub raw_mm: Option<[f64; 3]>,
-    /// Mean of the inliers of the history (Eq. 24), before smoothing.
+    /// Mean of the inliers of the history (Eq. 24), before smoothing, in the frame the history
+    /// is kept in (the base frame when the tracker has a camera pose, else the camera frame).
     pub filtered_mm: Option<[f64; 3]>,
+    /// The share of the box's lower half on the surface the depth was read from.
+    pub surface_share: f64,
+    /// The depth was read behind a nearer surface covering the box center.
+    pub behind_occluder: bool,
     /// History points kept by the outlier rule this frame.
     pub inliers: u32,
     /// History points rejected this frame.
@@ -46,7 +53,10 @@ pub struct PointFilter {
     smoothed: Option<[f64; 3]>,
     smoothed_history: VecDeque<[f64; 3]>,
     stable: bool,
+    /// Exponentially smoothed surface share of the frames with depth.
+    share: Option<f64>,
     scratch: Vec<f64>,
+    surface: SurfaceScratch,
 }
 
 impl PointFilter {
@@ -66,25 +76,80 @@ impl PointFilter {
         self.stable
     }
 
+    /// How far the smoothed point can be trusted, 0..=1: the smoothed share of the box's
+    /// lower half that showed the surface the depth was read from, halved while the point is
+    /// not stable; 0 without a smoothed point. Unoccluded fruit read 0.6-0.95; a fruit whose
+    /// junction hides behind a leaf, and whose depth comes from the sliver of pericarp beside
+    /// it, reads below about 0.4 (docs/tracking.md).
+    pub fn confidence(&self) -> f64 {
+        match (self.smoothed, self.share) {
+            (Some(_), Some(s)) => s.clamp(0.0, 1.0) * if self.stable { 1.0 } else { 0.5 },
+            _ => 0.0,
+        }
+    }
+
+    /// Forgets the history (the frame it was kept in changed).
+    pub fn clear(&mut self) {
+        self.history.clear();
+        self.smoothed = None;
+        self.smoothed_history.clear();
+        self.stable = false;
+        self.share = None;
+    }
+
     pub fn history(&self) -> impl Iterator<Item = &[f64; 3]> {
         self.history.iter()
     }
 
-    /// Samples the depth at the filtered center and feeds the back-projected point.
+    /// Samples the depth at the filtered center (and, with `junction_depth =
+    /// "behind_occluder"`, in the box) and feeds the back-projected point, camera frame.
     pub fn observe(
         &mut self,
         depth: &DepthInput<'_>,
         center_px: [f64; 2],
+        bbox: &PixelBox,
         cfg: &TrackingConfig,
     ) -> PointUpdate {
-        let d = depth.median_depth_mm(
-            center_px,
-            cfg.depth_window_px,
-            cfg.min_depth_mm,
-            cfg.max_depth_mm,
-            &mut self.scratch,
-        );
-        let Some(surface_mm) = d else {
+        self.observe_from(depth, center_px, bbox, &Pose::IDENTITY, cfg)
+    }
+
+    /// [`Self::observe`], with the history kept in the frame `frame_T_camera` maps into (the
+    /// base frame: `base_T_camera`).
+    pub fn observe_from(
+        &mut self,
+        depth: &DepthInput<'_>,
+        center_px: [f64; 2],
+        bbox: &PixelBox,
+        frame_T_camera: &Pose,
+        cfg: &TrackingConfig,
+    ) -> PointUpdate {
+        let range = [cfg.min_depth_mm, cfg.max_depth_mm];
+        let reading = match cfg.junction_depth {
+            JunctionDepth::CenterMedian => depth
+                .median_depth_mm(
+                    center_px,
+                    cfg.depth_window_px,
+                    range[0],
+                    range[1],
+                    &mut self.scratch,
+                )
+                .map(|d| (d, 1.0, false)),
+            JunctionDepth::BehindOccluder => depth
+                .junction_surface_mm(
+                    center_px,
+                    bbox,
+                    &SurfaceRule {
+                        window_px: cfg.depth_window_px,
+                        range_mm: range,
+                        gap_mm: cfg.surface_gap_mm,
+                        min_share: cfg.surface_min_share,
+                        max_behind_mm: cfg.occluder_max_gap_mm,
+                    },
+                    &mut self.surface,
+                )
+                .map(|r| (r.depth_mm, r.share, r.behind_occluder)),
+        };
+        let Some((surface_mm, share, behind_occluder)) = reading else {
             return PointUpdate::default();
         };
         let depth_mm = surface_mm + cfg.junction_behind_surface_mm;
@@ -94,26 +159,37 @@ impl PointFilter {
                 ..Default::default()
             };
         };
-        PointUpdate {
-            depth_mm: Some(depth_mm),
-            ..self.push(raw, cfg)
+        let mut up = self.push_in(raw, frame_T_camera.apply(raw), cfg);
+        up.depth_mm = Some(depth_mm);
+        up.surface_share = share;
+        up.behind_occluder = behind_occluder;
+        if up.raw_mm.is_some() {
+            let a = cfg.smoothing_alpha;
+            self.share = Some(self.share.map_or(share, |s| a * share + (1.0 - a) * s));
         }
+        up
     }
 
     /// Feeds one back-projected point (Algorithm 1 lines 21-26).
     pub fn push(&mut self, raw_mm: [f64; 3], cfg: &TrackingConfig) -> PointUpdate {
+        self.push_in(raw_mm, raw_mm, cfg)
+    }
+
+    /// Feeds this frame's camera-frame point `raw_mm`, which is `point_mm` in the frame the
+    /// history is kept in.
+    fn push_in(&mut self, raw_mm: [f64; 3], point_mm: [f64; 3], cfg: &TrackingConfig) -> PointUpdate {
         let mut up = PointUpdate {
             raw_mm: Some(raw_mm),
             ..Default::default()
         };
-        if raw_mm.iter().any(|v| !v.is_finite()) {
+        if raw_mm.iter().chain(&point_mm).any(|v| !v.is_finite()) {
             up.raw_mm = None;
             return up;
         }
         if self.history.len() == cfg.window_len {
             self.history.pop_front();
         }
-        self.history.push_back(raw_mm);
+        self.history.push_back(point_mm);
         if self.history.len() < cfg.min_history {
             return up;
         }
@@ -349,7 +425,12 @@ mod tests {
         let k = d435i(DistortionModel::None, [0.0; 5]);
         let d = DepthInput::new(DepthPlane::new(1280, 720, &bytes).expect("size"), k, 0.001).expect("scale");
         let mut f = PointFilter::new(&c);
-        let up = f.observe(&d, [631.4 + 91.86, 356.7], &c);
+        let up = f.observe(
+            &d,
+            [631.4 + 91.86, 356.7],
+            &PixelBox::around([631.4 + 91.86, 356.7], [10.0, 10.0]),
+            &c,
+        );
         assert_eq!(up.depth_mm, Some(600.0));
         let p = up.raw_mm.expect("point");
         assert!(
@@ -357,7 +438,96 @@ mod tests {
             "{p:?}"
         );
         // Off the image: nothing.
-        assert_eq!(f.observe(&d, [5000.0, 0.0], &c), PointUpdate::default());
+        assert_eq!(
+            f.observe(
+                &d,
+                [5000.0, 0.0],
+                &PixelBox::around([5000.0, 0.0], [10.0, 10.0]),
+                &c
+            ),
+            PointUpdate::default()
+        );
+    }
+
+    /// A plate 60 mm in front of the fruit covers the box center and the left two thirds of
+    /// the box: the center median reads the plate; the default preset's junction depth
+    /// rejects it, reads the pericarp beside it, and the point lands on the junction.
+    #[test]
+    fn an_occluding_plate_in_front_of_the_junction_is_seen_past() {
+        let k = pepper_shared_types::Intrinsics::pinhole([600.0, 600.0], [320.0, 240.0]);
+        let junction = [20.0, -10.0, 520.0];
+        let surface_mm = 506.0;
+        let u = 320.0 + 600.0 * junction[0] / junction[2];
+        let v = 240.0 + 600.0 * junction[1] / junction[2];
+        let bbox = PixelBox::around([u, v], [18.0, 15.0]);
+        let plate_right = bbox.x_min_px as f64 + 0.65 * 36.0;
+        let bytes = plane_bytes(640, 480, |x, y| {
+            let (x, y) = (x as f64 + 0.5, y as f64 + 0.5);
+            let in_box = x >= bbox.x_min_px as f64 && x <= bbox.x_max_px as f64;
+            let fruit = in_box && y >= v - 4.0 && y <= bbox.y_max_px as f64 + 20.0;
+            if in_box && x < plate_right && y > bbox.y_min_px as f64 - 10.0 {
+                460 // the plate
+            } else if fruit || (in_box && (x - u).abs() < 3.0) {
+                surface_mm as u16 // pericarp and, above it, the peduncle
+            } else {
+                800 // background
+            }
+        });
+        let d = DepthInput::new(DepthPlane::new(640, 480, &bytes).expect("size"), k, 0.001).expect("scale");
+        for (junction_depth, lands) in [
+            (JunctionDepth::BehindOccluder, true),
+            (JunctionDepth::CenterMedian, false),
+        ] {
+            let c = TrackingConfig {
+                junction_depth,
+                junction_behind_surface_mm: 14.0,
+                ..cfg(TrackingPreset::Default)
+            };
+            let mut f = PointFilter::new(&c);
+            let mut up = PointUpdate::default();
+            for _ in 0..10 {
+                up = f.observe(&d, [u, v], &bbox, &c);
+            }
+            let p = f.smoothed_mm().expect("smoothed");
+            let err = ((0..3).map(|a| (p[a] - junction[a]).powi(2)).sum::<f64>()).sqrt();
+            assert_eq!(err < 2.0, lands, "{junction_depth:?}: {p:?}, {err} mm off");
+            assert_eq!(up.behind_occluder, lands, "{junction_depth:?}");
+            if lands {
+                // The pericarp showed in about a third of the lower half: a low confidence.
+                assert!(
+                    up.surface_share > 0.2 && up.surface_share < 0.5,
+                    "{}",
+                    up.surface_share
+                );
+                assert!(f.is_stable() && f.confidence() < 0.5, "{}", f.confidence());
+            } else {
+                assert!((p[2] - 474.0).abs() < 1.0, "the plate plus the offset: {p:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn an_unoccluded_junction_reads_its_own_surface_with_high_confidence() {
+        let k = pepper_shared_types::Intrinsics::pinhole([600.0, 600.0], [320.0, 240.0]);
+        let bbox = PixelBox::around([300.0, 200.0], [18.0, 15.0]);
+        // The pericarp fills the lower half; background beside the peduncle above it.
+        let bytes = plane_bytes(640, 480, |x, y| {
+            if y >= 196 || (x as i32 - 300).abs() < 3 {
+                506
+            } else {
+                800
+            }
+        });
+        let d = DepthInput::new(DepthPlane::new(640, 480, &bytes).expect("size"), k, 0.001).expect("scale");
+        let c = cfg(TrackingPreset::Default);
+        let mut f = PointFilter::new(&c);
+        let mut up = PointUpdate::default();
+        for _ in 0..10 {
+            up = f.observe(&d, [300.0, 200.0], &bbox, &c);
+        }
+        assert_eq!(up.depth_mm, Some(506.0));
+        assert!(!up.behind_occluder && up.surface_share > 0.95);
+        assert!(f.confidence() > 0.95, "{}", f.confidence());
     }
 
     #[test]
@@ -370,7 +540,12 @@ mod tests {
         let k = d435i(DistortionModel::None, [0.0; 5]);
         let d = DepthInput::new(DepthPlane::new(1280, 720, &bytes).expect("size"), k, 0.001).expect("scale");
         let mut f = PointFilter::new(&c);
-        let up = f.observe(&d, [631.4 + 91.86, 356.7], &c);
+        let up = f.observe(
+            &d,
+            [631.4 + 91.86, 356.7],
+            &PixelBox::around([631.4 + 91.86, 356.7], [10.0, 10.0]),
+            &c,
+        );
         let p = up.raw_mm.expect("point");
         // Same pixel, 15 mm deeper: x grows with z on the ray (60 mm at 600 mm -> 61.5 at 615).
         assert!((p[2] - 615.0).abs() < 1e-9 && (p[0] - 61.5).abs() < 1e-6, "{p:?}");

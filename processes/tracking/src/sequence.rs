@@ -24,7 +24,7 @@ use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 /// The header of the CSV `pepper track --sequence` writes.
-pub const CSV_HEADER: &str = "frame,track_id,state,stable,x_px,y_px,w_px,h_px,raw_x_mm,raw_y_mm,raw_z_mm,smoothed_x_mm,smoothed_y_mm,smoothed_z_mm";
+pub const CSV_HEADER: &str = "frame,track_id,state,stable,x_px,y_px,w_px,h_px,raw_x_mm,raw_y_mm,raw_z_mm,smoothed_x_mm,smoothed_y_mm,smoothed_z_mm,point_confidence,occluded";
 
 /// `intrinsics.json`, RealSense field names.
 #[derive(Debug, Clone, Deserialize)]
@@ -188,6 +188,12 @@ pub fn track_sequence(
             fmt_point(
                 &mut csv,
                 has(pepper_shared_types::TRACK_FLAG_HAS_SMOOTHED_POINT).then_some(t.point_smoothed_camera_mm),
+            );
+            let _ = write!(
+                csv,
+                ",{:.3},{}",
+                t.point_confidence,
+                u8::from(has(pepper_shared_types::TRACK_FLAG_OCCLUDED))
             );
             csv.push('\n');
             summary.rows += 1;

@@ -9,6 +9,7 @@
 
 use crate::depth::{DepthError, DepthInput, DepthPlane};
 use crate::tracker::{StepStats, Tracker, TrackerError};
+use crate::view::CameraView;
 use pepper_config::TrackingConfig;
 use pepper_shared_types::{
     DetectionList, FrameHeader, RejectReason, TrackList, FRAME_FLAG_ARM_IN_MOTION, FRAME_FLAG_DEPTH_ALIGNED,
@@ -178,7 +179,10 @@ impl TrackingStage {
             if depth.is_none() {
                 self.counters.lists_without_depth += 1;
             }
-            let stats = self.tracker.step(list.as_slice(), dt, depth)?;
+            let view = header.and_then(CameraView::from_header);
+            let stats = self
+                .tracker
+                .step_in_view(list.as_slice(), dt, depth, view.as_ref())?;
             self.counters.lists_tracked += 1;
             self.last_tracked = Some(list.frame_sequence);
             self.suspended = false;

@@ -1,16 +1,27 @@
 //! The multi-target tracker of Algorithm 1: association, Kalman filtering and the track
 //! lifecycle, plus (with a depth plane) the 3D stage of [`crate::point`].
+//!
+//! With `state_frame = "base"` and frames that carry a camera pose ([`CameraView`]) each
+//! track's junction is also a base-frame point: when the camera moves, every track's filtered
+//! center and box are carried into the new view through that point (the Kalman state keeps
+//! only the junction's own image motion, sway), a track whose point is outside the new view is
+//! not associated, and a miss counts against a track only while the camera is near a pose the
+//! track was seen from. So identities survive any camera motion, and a camera that stops
+//! somewhere else (at the approach point, at the basket) ages nobody.
 
 use crate::assoc::{iou, AssignError, Assigner, CostMatrix};
 use crate::depth::DepthInput;
 use crate::ids::TrackIdAllocator;
 use crate::kalman::{mahalanobis_sq_with, CenterKalman};
 use crate::point::{PointFilter, PointUpdate};
+use crate::view::{CameraView, Pose};
 use nalgebra::{Matrix2, Matrix4, Vector4};
-use pepper_config::{AssociationOrder, IouBox, KalmanConfig, MahalanobisCost, NoiseModel, TrackingConfig};
+use pepper_config::{
+    AssociationOrder, IouBox, KalmanConfig, MahalanobisCost, NoiseModel, StateFrame, TrackingConfig,
+};
 use pepper_shared_types::{
-    Detection, PixelBox, Track, TrackState, TRACK_FLAG_HAS_RAW_POINT, TRACK_FLAG_HAS_SMOOTHED_POINT,
-    TRACK_FLAG_STABLE,
+    Detection, PixelBox, Track, TrackState, TRACK_FLAG_CONFIRMED, TRACK_FLAG_HAS_BASE_POINT,
+    TRACK_FLAG_HAS_RAW_POINT, TRACK_FLAG_HAS_SMOOTHED_POINT, TRACK_FLAG_OCCLUDED, TRACK_FLAG_STABLE,
 };
 
 /// Box heights below this are treated as this in the box-height noise model, so that a
@@ -60,8 +71,18 @@ pub struct TrackEntry {
     pub frames_missing: u32,
     /// Frames with a matched detection, the birth frame included.
     pub hits: u32,
+    /// Matched in `min_hits` frames: a target, not a one-off.
+    pub confirmed: bool,
     /// This frame's matched detection (index into the step's input), if any.
     pub detection_index: Option<usize>,
+    /// Inside this frame's view (always, without a camera pose or a base-frame point).
+    pub in_view: bool,
+    /// Camera poses the track was seen from: at birth and at its last match (`base` frame).
+    pub seen_from: [Option<Pose>; 2],
+    /// The box size at its last match and the camera-frame depth of the base point then: the
+    /// box of any other view scales from it.
+    pub size_at_depth: Option<([f64; 2], f64)>,
+    /// The 3D history, kept in the base frame when the tracker knows the camera pose.
     pub points: PointFilter,
     /// This frame's 3D result.
     pub last_point: PointUpdate,
@@ -73,8 +94,14 @@ impl TrackEntry {
         box_at(self.kf.center_px(), self.size_px)
     }
 
-    /// The wire form.
-    pub fn to_message(&self) -> Track {
+    /// The junction in the base frame: the smoothed point while the history is kept there.
+    pub fn base_point_mm(&self) -> Option<[f64; 3]> {
+        self.points.smoothed_mm()
+    }
+
+    /// The wire form, for a camera whose pose is `view` (`None`: the history is in the camera
+    /// frame, and no base-frame point is known).
+    fn message(&self, base_frame: Option<&CameraView>) -> Track {
         let c = self.kf.center_px();
         let mut flags = 0;
         let mut raw = [0.0f32; 3];
@@ -83,12 +110,24 @@ impl TrackEntry {
             flags |= TRACK_FLAG_HAS_RAW_POINT;
         }
         let mut smoothed = [0.0f32; 3];
+        let mut base = [0.0f32; 3];
         if let Some(p) = self.points.smoothed_mm() {
-            smoothed = p.map(|v| v as f32);
+            let camera = base_frame.map_or(p, |v| v.camera_T_base.apply(p));
+            smoothed = camera.map(|v| v as f32);
             flags |= TRACK_FLAG_HAS_SMOOTHED_POINT;
+            if base_frame.is_some() {
+                base = p.map(|v| v as f32);
+                flags |= TRACK_FLAG_HAS_BASE_POINT;
+            }
         }
         if self.points.is_stable() {
             flags |= TRACK_FLAG_STABLE;
+        }
+        if self.last_point.behind_occluder {
+            flags |= TRACK_FLAG_OCCLUDED;
+        }
+        if self.confirmed {
+            flags |= TRACK_FLAG_CONFIRMED;
         }
         Track {
             track_id: self.id,
@@ -96,6 +135,8 @@ impl TrackEntry {
             center_filtered_px: [c[0] as f32, c[1] as f32],
             point_raw_camera_mm: raw,
             point_smoothed_camera_mm: smoothed,
+            point_base_mm: base,
+            point_confidence: self.points.confidence() as f32,
             confidence: self.confidence,
             state: self.state as u32,
             flags,
@@ -104,15 +145,18 @@ impl TrackEntry {
             _pad: 0,
         }
     }
+
+    /// Whether the camera at `pose` is near a pose this track was seen from.
+    fn seen_near(&self, pose: &Pose, cfg: &TrackingConfig) -> bool {
+        self.seen_from
+            .iter()
+            .flatten()
+            .any(|p| p.near(pose, cfg.same_view_mm, cfg.same_view_deg))
+    }
 }
 
 fn box_at(center: [f64; 2], size: [f64; 2]) -> PixelBox {
-    PixelBox {
-        x_min_px: (center[0] - size[0] * 0.5) as f32,
-        y_min_px: (center[1] - size[1] * 0.5) as f32,
-        x_max_px: (center[0] + size[0] * 0.5) as f32,
-        y_max_px: (center[1] + size[1] * 0.5) as f32,
-    }
+    PixelBox::around(center, [size[0] * 0.5, size[1] * 0.5])
 }
 
 fn detection_center(d: &Detection) -> [f64; 2] {
@@ -126,12 +170,16 @@ pub struct StepStats {
     /// Detections refused as malformed (non-finite or inverted box, confidence out of 0..=1).
     pub detections_rejected: u32,
     pub matched: u32,
+    /// Of `matched`: taken by the IoU-only recovery after the fused assignment.
+    pub recovered: u32,
     pub born: u32,
     pub dropped: u32,
     /// Births refused because the id epoch is exhausted (restart with a new epoch).
     pub births_refused: u32,
     /// Tracks that got a raw 3D point this frame.
     pub points_measured: u32,
+    /// Tracks left alone this frame: outside the view, or not seen from near this camera pose.
+    pub out_of_view: u32,
 }
 
 /// Per-track, per-frame association scratch.
@@ -144,7 +192,9 @@ struct Scratch {
     track_box: Vec<PixelBox>,
     s_inv: Vec<Option<Matrix2<f64>>>,
     r: Vec<Matrix2<f64>>,
+    eligible: Vec<bool>,
     det_used: Vec<bool>,
+    track_used: Vec<bool>,
     level_rows: Vec<usize>,
     level_cols: Vec<usize>,
     level_cost: CostMatrix,
@@ -159,6 +209,9 @@ pub struct Tracker {
     tracks: Vec<TrackEntry>,
     scratch: Scratch,
     frames: u64,
+    /// `base` frame: the camera of the last frame with a pose (the history of every track is
+    /// in the base frame from the first such frame on).
+    view: Option<CameraView>,
 }
 
 impl Tracker {
@@ -179,6 +232,7 @@ impl Tracker {
             tracks: Vec::new(),
             scratch: Scratch::default(),
             frames: 0,
+            view: None,
         })
     }
 
@@ -196,20 +250,55 @@ impl Tracker {
         self.frames
     }
 
-    /// One frame of Algorithm 1: `dt_frames` frames after the previous one (1 for consecutive
-    /// frames), with the frame's depth when the 3D stage should run.
+    /// The camera the base-frame points are seen from (the last frame with a pose).
+    pub fn view(&self) -> Option<&CameraView> {
+        self.view.as_ref()
+    }
+
+    /// One frame of Algorithm 1 in the image plane: `dt_frames` frames after the previous one
+    /// (1 for consecutive frames), with the frame's depth when the 3D stage should run.
     pub fn step(
         &mut self,
         detections: &[Detection],
         dt_frames: f64,
         depth: Option<&DepthInput<'_>>,
     ) -> Result<StepStats, TrackerError> {
+        self.step_in_view(detections, dt_frames, depth, None)
+    }
+
+    /// [`Self::step`] for a frame taken by the camera `view` (its pose valid), which the
+    /// `base` state frame carries every track into. A frame without a view is taken to be
+    /// seen from where the last one was.
+    pub fn step_in_view(
+        &mut self,
+        detections: &[Detection],
+        dt_frames: f64,
+        depth: Option<&DepthInput<'_>>,
+        view: Option<&CameraView>,
+    ) -> Result<StepStats, TrackerError> {
         if !(dt_frames.is_finite() && dt_frames > 0.0) {
             return Err(TrackerError::BadInterval(dt_frames));
         }
         let mut stats = StepStats::default();
+        let base = self.cfg.state_frame == StateFrame::Base;
+        let view = if base { view } else { None };
+        if let Some(v) = view {
+            match self.view {
+                // The histories were in the camera frame until now: start them again, seen
+                // from here.
+                None => {
+                    for t in &mut self.tracks {
+                        t.points.clear();
+                        t.seen_from = [Some(v.base_T_camera); 2];
+                    }
+                }
+                Some(prev) => carry_into_view(&mut self.tracks, &prev, v),
+            }
+            self.view = Some(*v);
+        }
         let cfg = &self.cfg;
         let s = &mut self.scratch;
+        let current = self.view;
 
         s.valid.clear();
         for (i, d) in detections.iter().enumerate() {
@@ -220,10 +309,12 @@ impl Tracker {
             }
         }
 
-        // Predict every track; remember the box IoU is taken against and S^-1.
+        // Predict every track; remember the box IoU is taken against and S^-1; decide which
+        // tracks this frame can see.
         s.track_box.clear();
         s.s_inv.clear();
         s.r.clear();
+        s.eligible.clear();
         for t in &mut self.tracks {
             let last_box = t.bbox();
             let (q, r) = noise_matrices(&cfg.kalman, t.size_px[1], dt_frames);
@@ -235,11 +326,26 @@ impl Tracker {
             s.s_inv.push(t.kf.innovation_inverse(&r));
             s.r.push(r);
             t.detection_index = None;
+            t.in_view = match (&current, t.base_point_mm()) {
+                (Some(v), Some(p)) => {
+                    let (c, px) = v.project(p);
+                    c[2] >= cfg.min_depth_mm && px.is_some_and(|px| v.contains(px))
+                }
+                // Without a base-frame point the image-plane state holds only where it was
+                // measured.
+                (Some(v), None) => t.seen_near(&v.base_T_camera, cfg),
+                (None, _) => true,
+            };
+            s.eligible.push(t.in_view);
+            stats.out_of_view += u32::from(!t.in_view);
         }
 
         // Cost matrix: tracks x valid detections, gated pairs infeasible.
         s.cost.reset(self.tracks.len(), s.valid.len());
         for (ti, t) in self.tracks.iter().enumerate() {
+            if !s.eligible[ti] {
+                continue;
+            }
             let pred = t.kf.center_px();
             for (j, &di) in s.valid.iter().enumerate() {
                 let d = &detections[di];
@@ -290,28 +396,39 @@ impl Tracker {
                     if s.level_cols.is_empty() {
                         break;
                     }
-                    s.level_cost.reset(s.level_rows.len(), s.level_cols.len());
-                    for (r, &ti) in s.level_rows.iter().enumerate() {
-                        for (c, &j) in s.level_cols.iter().enumerate() {
-                            if let Some(x) = s.cost.get(ti, j) {
-                                s.level_cost.set(r, c, x);
-                            }
-                        }
-                    }
-                    s.assigner.solve(&s.level_cost, &mut s.level_matches)?;
-                    for &(r, c) in &s.level_matches {
-                        let (ti, j) = (s.level_rows[r], s.level_cols[c]);
-                        s.matches.push((ti, j));
-                        s.det_used[j] = true;
-                    }
+                    solve_part(s, None)?;
                 }
+            }
+        }
+
+        // Recovery: what the motion gate left over, by IoU alone.
+        if cfg.recover_by_iou && !cfg.iou_only {
+            s.det_used.clear();
+            s.det_used.resize(s.valid.len(), false);
+            s.track_used.clear();
+            s.track_used.resize(self.tracks.len(), false);
+            for &(ti, j) in &s.matches {
+                s.track_used[ti] = true;
+                s.det_used[j] = true;
+            }
+            s.level_rows.clear();
+            s.level_rows
+                .extend((0..self.tracks.len()).filter(|&i| s.eligible[i] && !s.track_used[i]));
+            s.level_cols.clear();
+            s.level_cols
+                .extend((0..s.valid.len()).filter(|&j| !s.det_used[j]));
+            if !s.level_rows.is_empty() && !s.level_cols.is_empty() {
+                let before = s.matches.len();
+                solve_part(s, Some((detections, cfg.iou_gate)))?;
+                stats.recovered = (s.matches.len() - before) as u32;
             }
         }
 
         // Matched tracks: update. Unmatched: predicted only.
         s.det_used.clear();
         s.det_used.resize(s.valid.len(), false);
-        let mut matched_track = vec![false; self.tracks.len()];
+        s.track_used.clear();
+        s.track_used.resize(self.tracks.len(), false);
         for &(ti, j) in &s.matches {
             let di = s.valid[j];
             let d = &detections[di];
@@ -322,24 +439,37 @@ impl Tracker {
             t.state = TrackState::Tracked;
             t.frames_missing = 0;
             t.hits += 1;
+            t.confirmed |= t.hits >= cfg.min_hits;
             t.detection_index = Some(di);
-            matched_track[ti] = true;
+            if let Some(v) = &current {
+                t.seen_from[1] = Some(v.base_T_camera);
+            }
+            s.track_used[ti] = true;
             s.det_used[j] = true;
             stats.matched += 1;
         }
-        for (t, matched) in self.tracks.iter_mut().zip(&matched_track) {
+        for (ti, t) in self.tracks.iter_mut().enumerate() {
             t.age_frames = t.age_frames.saturating_add(1);
-            if !matched {
-                t.state = TrackState::Missing;
+            if s.track_used[ti] {
+                continue;
+            }
+            t.state = TrackState::Missing;
+            // A miss is evidence only where the track could have been seen from.
+            let counts = match &current {
+                Some(v) => t.in_view && t.seen_near(&v.base_T_camera, cfg),
+                None => true,
+            };
+            if counts {
                 t.frames_missing = t.frames_missing.saturating_add(1);
             }
         }
 
         // Tracks past max_frames_missing are dropped (Algorithm 1 line 5, done at the end of the
-        // frame so that no dead track is published).
+        // frame so that no dead track is published), and so are unconfirmed tracks that missed.
         let before = self.tracks.len();
         let max_missing = cfg.max_frames_missing;
-        self.tracks.retain(|t| t.frames_missing <= max_missing);
+        self.tracks
+            .retain(|t| t.frames_missing <= max_missing && (t.confirmed || t.frames_missing == 0));
         stats.dropped = (before - self.tracks.len()) as u32;
 
         // Unmatched detections start tracks.
@@ -352,6 +482,7 @@ impl Tracker {
                 continue;
             };
             let d = &detections[di];
+            let seen = current.map(|v| v.base_T_camera);
             self.tracks.push(TrackEntry {
                 id,
                 kf: CenterKalman::new(
@@ -365,23 +496,41 @@ impl Tracker {
                 age_frames: 1,
                 frames_missing: 0,
                 hits: 1,
+                confirmed: cfg.min_hits <= 1,
                 detection_index: Some(di),
+                in_view: true,
+                seen_from: [seen, seen],
+                size_at_depth: None,
                 points: PointFilter::new(cfg),
                 last_point: PointUpdate::default(),
             });
             stats.born += 1;
         }
 
-        // The 3D stage (Algorithm 1 lines 18-29).
+        // The 3D stage (Algorithm 1 lines 18-29), in the base frame when the pose is known.
+        let frame_T_camera = current.map_or(Pose::IDENTITY, |v| v.base_T_camera);
         for t in &mut self.tracks {
             t.last_point = PointUpdate::default();
             let Some(depth) = depth else { continue };
-            if t.state == TrackState::Missing && !cfg.sample_missing_tracks {
+            if !t.in_view || (t.state == TrackState::Missing && !cfg.sample_missing_tracks) {
                 continue;
             }
-            t.last_point = t.points.observe(depth, t.kf.center_px(), cfg);
+            let bbox = t.bbox();
+            t.last_point = t
+                .points
+                .observe_from(depth, t.kf.center_px(), &bbox, &frame_T_camera, cfg);
             if t.last_point.raw_mm.is_some() {
                 stats.points_measured += 1;
+            }
+        }
+        if let Some(v) = &current {
+            for t in &mut self.tracks {
+                if let (Some(_), Some(p)) = (t.detection_index, t.base_point_mm()) {
+                    let z = v.camera_T_base.apply(p)[2];
+                    if z > 0.0 {
+                        t.size_at_depth = Some((t.size_px, z));
+                    }
+                }
             }
         }
 
@@ -389,10 +538,79 @@ impl Tracker {
         Ok(stats)
     }
 
-    /// The tracks as messages, in order of birth.
+    /// The tracks as messages, in order of birth; their camera-frame points as seen from the
+    /// last frame's camera.
     pub fn messages(&self) -> impl Iterator<Item = Track> + '_ {
-        self.tracks.iter().map(TrackEntry::to_message)
+        self.tracks.iter().map(|t| t.message(self.view.as_ref()))
     }
+}
+
+/// The camera moved from `prev` to `now`: moves every track with a base-frame point by the
+/// image motion of that point (and scales its box and velocity by the change of its depth),
+/// so the Kalman state keeps only the junction's own motion in the image.
+fn carry_into_view(tracks: &mut [TrackEntry], prev: &CameraView, now: &CameraView) {
+    if prev.base_T_camera == now.base_T_camera {
+        return;
+    }
+    for t in tracks {
+        let Some(p) = t.base_point_mm() else { continue };
+        let (c_new, Some(px_new)) = now.project(p) else {
+            continue;
+        };
+        let (c_old, px_old) = prev.project(p);
+        // The track's offset from its point's projection (sway, detector bias) carries over
+        // while the point was in front of the old camera.
+        let offset = match px_old {
+            Some(o) => {
+                let c = t.kf.center_px();
+                [c[0] - o[0], c[1] - o[1]]
+            }
+            None => [0.0, 0.0],
+        };
+        let scale = if px_old.is_some() && c_old[2] > 0.0 && c_new[2] > 0.0 {
+            c_old[2] / c_new[2]
+        } else {
+            1.0
+        };
+        t.kf.x[0] = px_new[0] + offset[0] * scale;
+        t.kf.x[1] = px_new[1] + offset[1] * scale;
+        t.kf.x[2] *= scale;
+        t.kf.x[3] *= scale;
+        // The box from the size it had at its last match, so that it does not drift through
+        // views where the point was behind the camera.
+        t.size_px = match t.size_at_depth {
+            Some((size, z)) if c_new[2] > 0.0 => size.map(|v| v * z / c_new[2]),
+            _ => t.size_px.map(|v| v * scale),
+        };
+    }
+}
+
+/// Solves the sub-problem `s.level_rows` x `s.level_cols` and appends its pairs to
+/// `s.matches`: on the full cost matrix's entries, or with `iou_only = Some((detections,
+/// gate))` on `1 - IoU` of each track's association box, pairs below the gate infeasible.
+fn solve_part(s: &mut Scratch, iou_only: Option<(&[Detection], f64)>) -> Result<(), TrackerError> {
+    s.level_cost.reset(s.level_rows.len(), s.level_cols.len());
+    for (r, &ti) in s.level_rows.iter().enumerate() {
+        for (c, &j) in s.level_cols.iter().enumerate() {
+            let x = match iou_only {
+                Some((dets, gate)) => {
+                    let o = iou(&s.track_box[ti], &dets[s.valid[j]].bbox);
+                    (o >= gate).then_some(1.0 - o)
+                }
+                None => s.cost.get(ti, j),
+            };
+            if let Some(x) = x {
+                s.level_cost.set(r, c, x);
+            }
+        }
+    }
+    s.assigner.solve(&s.level_cost, &mut s.level_matches)?;
+    for &(r, c) in &s.level_matches {
+        let (ti, j) = (s.level_rows[r], s.level_cols[c]);
+        s.matches.push((ti, j));
+        s.det_used[j] = true;
+    }
+    Ok(())
 }
 
 #[cfg(test)]
@@ -519,8 +737,8 @@ mod tests {
         }
         let st = t.step(&[det(106.0, 100.0, 40.0, 40.0)], 1.0, None).expect("step");
         assert_eq!((st.matched, st.born), (1, 0));
-        // IoU below the gate is infeasible in every mode: 40 px box moved by 20 px, IoU 1/3.
-        let st = t.step(&[det(126.0, 100.0, 40.0, 40.0)], 1.0, None).expect("step");
+        // IoU below the gate is infeasible in every mode: 40 px box moved by 26 px, IoU 0.2.
+        let st = t.step(&[det(132.0, 100.0, 40.0, 40.0)], 1.0, None).expect("step");
         assert_eq!((st.matched, st.born), (0, 1));
     }
 
@@ -540,6 +758,122 @@ mod tests {
         let behind = det(x - 4.0, 100.0, 40.0, 40.0);
         t.step(&[behind, ahead], 1.0, None).expect("step");
         assert_eq!(t.tracks()[0].detection_index, Some(1));
+    }
+
+    /// One track, then two detections: `a` on the predicted center with a larger box (IoU
+    /// 0.44), `b` the track's size 12 px off (IoU 0.54), which is 3.7 sigma of the converged
+    /// filter. IoU alone takes `b`; the fused cost gates `b` out and takes `a`.
+    #[test]
+    fn iou_only_and_fusion_disagree_where_the_motion_gate_matters() {
+        let a = det(100.0, 100.0, 60.0, 60.0);
+        let b = det(112.0, 100.0, 40.0, 40.0);
+        for (iou_only, want) in [(true, 1), (false, 0)] {
+            let mut cfg = TrackingConfig::preset(TrackingPreset::Default);
+            cfg.iou_only = iou_only;
+            let mut t = Tracker::new(&cfg, 0).expect("valid");
+            for _ in 0..30 {
+                t.step(&[det(100.0, 100.0, 40.0, 40.0)], 1.0, None).expect("step");
+            }
+            let st = t.step(&[a, b], 1.0, None).expect("step");
+            assert_eq!(
+                (st.matched, st.born, st.recovered),
+                (1, 1, 0),
+                "iou_only {iou_only}"
+            );
+            assert_eq!(t.tracks()[0].detection_index, Some(want), "iou_only {iou_only}");
+        }
+    }
+
+    /// A detection the motion gate refuses is given to its coasting track by the IoU
+    /// recovery instead of starting a second track.
+    #[test]
+    fn a_jump_the_motion_gate_refuses_is_recovered_by_iou() {
+        for (recover, born) in [(true, 0), (false, 1)] {
+            let mut cfg = TrackingConfig::preset(TrackingPreset::Default);
+            cfg.recover_by_iou = recover;
+            let mut t = Tracker::new(&cfg, 0).expect("valid");
+            for _ in 0..30 {
+                t.step(&[det(100.0, 100.0, 40.0, 40.0)], 1.0, None).expect("step");
+            }
+            let st = t.step(&[det(112.0, 100.0, 40.0, 40.0)], 1.0, None).expect("step");
+            assert_eq!((st.born, st.recovered), (born, 1 - born), "recover {recover}");
+        }
+    }
+
+    #[test]
+    fn unconfirmed_tracks_die_at_their_first_miss() {
+        let mut t = tracker(TrackingPreset::Default);
+        t.step(&[det(100.0, 100.0, 40.0, 40.0)], 1.0, None).expect("step");
+        assert!(!t.tracks()[0].confirmed);
+        let st = t.step(&[], 1.0, None).expect("step");
+        assert_eq!((st.dropped, t.tracks().len()), (1, 0));
+        for _ in 0..2 {
+            t.step(&[det(300.0, 100.0, 40.0, 40.0)], 1.0, None).expect("step");
+        }
+        assert!(t.tracks()[0].confirmed);
+        let st = t.step(&[], 1.0, None).expect("step");
+        assert_eq!((st.dropped, t.tracks().len()), (0, 1));
+    }
+
+    /// The camera turns by 10 degrees between two frames: the image-plane state would leave
+    /// every box 100 px behind; the base-frame point carries it into the new view.
+    #[test]
+    fn base_frame_tracks_follow_a_camera_motion() {
+        use crate::camera::project_point_px;
+        use crate::depth::{tests::plane_bytes, DepthPlane};
+        use crate::view::{CameraView, Pose};
+        use pepper_shared_types::Intrinsics;
+        let k = Intrinsics::pinhole([600.0, 600.0], [320.0, 240.0]);
+        let junction_base = [30.0, 450.0, 480.0];
+        let frame = |pose: Pose| {
+            let v = CameraView::new(pose, k, [640, 480]);
+            let (c, px) = v.project(junction_base);
+            let px = px.expect("in front");
+            let half = 15.0 * 600.0 / c[2];
+            let bytes = plane_bytes(640, 480, |x, y| {
+                if (x as f64 - px[0]).abs() < half && (y as f64 - px[1]).abs() < half {
+                    c[2].round() as u16
+                } else {
+                    1500
+                }
+            });
+            (
+                v,
+                det(px[0] as f32, px[1] as f32, 2.0 * half as f32, 2.0 * half as f32),
+                bytes,
+            )
+        };
+        for (preset, keeps) in [(TrackingPreset::Default, true), (TrackingPreset::Paper, false)] {
+            let mut t = tracker(preset);
+            let home = Pose::looking_along_y([0.0, 0.0, 500.0], 0.0);
+            let (v, d, bytes) = frame(home);
+            let depth =
+                DepthInput::new(DepthPlane::new(640, 480, &bytes).expect("size"), k, 0.001).expect("d");
+            for _ in 0..10 {
+                t.step_in_view(&[d], 1.0, Some(&depth), Some(&v)).expect("step");
+            }
+            let id = t.tracks()[0].id;
+            let (v2, d2, bytes2) = frame(Pose::looking_along_y([0.0, 0.0, 500.0], 10.0));
+            assert!(
+                (d2.bbox.center_px()[0] - d.bbox.center_px()[0]).abs() > 80.0,
+                "the turn moves the box"
+            );
+            let depth2 =
+                DepthInput::new(DepthPlane::new(640, 480, &bytes2).expect("size"), k, 0.001).expect("d");
+            let st = t
+                .step_in_view(&[d2], 1.0, Some(&depth2), Some(&v2))
+                .expect("step");
+            assert_eq!(st.matched == 1 && t.tracks()[0].id == id, keeps, "{preset}");
+            if keeps {
+                let p = t.tracks()[0].base_point_mm().expect("base point");
+                assert!((0..3).all(|a| (p[a] - junction_base[a]).abs() < 2.0), "{p:?}");
+                let m = t.messages().next().expect("track");
+                assert!(m.flags & TRACK_FLAG_HAS_BASE_POINT != 0);
+                let c = v2.camera_T_base.apply(junction_base);
+                assert!((m.point_smoothed_camera_mm[2] as f64 - c[2]).abs() < 2.0);
+                let _ = project_point_px(&k, c);
+            }
+        }
     }
 
     #[test]
@@ -580,6 +914,7 @@ mod tests {
     fn messages_validate_as_a_track_list() {
         let mut t = tracker(TrackingPreset::Default);
         t.step(&[det(100.0, 100.0, 40.0, 40.0)], 1.0, None).expect("step");
+        t.step(&[det(100.0, 100.0, 40.0, 40.0)], 1.0, None).expect("step");
         t.step(&[], 1.0, None).expect("step");
         let mut list = pepper_shared_types::TrackList::default();
         for m in t.messages() {
@@ -588,7 +923,10 @@ mod tests {
         assert_eq!(list.validate(), Ok(()));
         let m = list.as_slice()[0];
         assert_eq!(m.state, TrackState::Missing as u32);
-        assert_eq!((m.age_frames, m.frames_missing, m.flags), (2, 1, 0));
+        assert_eq!(
+            (m.age_frames, m.frames_missing, m.flags),
+            (3, 1, TRACK_FLAG_CONFIRMED)
+        );
     }
 
     #[test]
