@@ -13,7 +13,7 @@ use crate::synth::{crossing_eval, generate, normal, Scenario, SynthParams, Synth
 use crate::synth3d::{Frame3d, Scene3d, Scene3dParams};
 use crate::tracker::{noise_matrices, Tracker};
 use anyhow::Context as _;
-use pepper_config::{TrackingConfig, TrackingPreset};
+use pepper_config::{JunctionDepth, TrackingConfig, TrackingPreset};
 use rand::SeedableRng;
 use std::fmt::Write as _;
 use std::path::PathBuf;
@@ -278,6 +278,57 @@ pub fn evaluate_3d(cfg: &TrackingConfig, seeds: u64, frames: u32) -> anyhow::Res
         rep.to_stable_max_s = to_stable[to_stable.len() - 1];
     }
     Ok(rep)
+}
+
+/// The jaws' capture box of the simulated end-effector, camera frame (mm): 25 mm opening less
+/// a 6 mm peduncle across, the jaw half height, the depth tolerance (tools/tracking).
+pub const CAPTURE_BOX_MM: [f64; 3] = [9.5, 8.0, 10.0];
+
+/// Names of the occlusion levels of [`Scene3dParams::behind_leaves`].
+pub const OCCLUSION_LEVELS: [&str; 4] = ["none", "light", "moderate", "heavy"];
+
+/// Stable picking points per occlusion level: (points, inside the capture box, median error
+/// mm, mean point confidence).
+pub type OcclusionRow = (u64, u64, f64, f64);
+
+/// Runs the tracker on scenes with leaves in front of the junctions and scores the stable
+/// smoothed points per occlusion level.
+pub fn evaluate_occlusion(cfg: &TrackingConfig, seeds: u64, frames: u32) -> anyhow::Result<[OcclusionRow; 4]> {
+    let mut errs: [Vec<f64>; 4] = Default::default();
+    let mut inside = [0u64; 4];
+    let mut conf = [0.0f64; 4];
+    for seed in 0..seeds {
+        let mut scene = Scene3d::new(Scene3dParams::behind_leaves(seed));
+        let (w, h) = (scene.params.width_px, scene.params.height_px);
+        let mut tracker = Tracker::new(cfg, 1)?;
+        let mut f = Frame3d::default();
+        for _ in 0..frames {
+            scene.next_frame(&mut f);
+            let plane = crate::depth::DepthPlane::new(w, h, &f.depth_z16)?;
+            let depth = DepthInput::new(plane, scene.intrinsics, 0.001)?;
+            tracker.step(&f.detections, 1.0, Some(&depth))?;
+            for t in tracker.tracks() {
+                let (Some(di), Some(p)) = (t.detection_index, t.points.smoothed_mm()) else {
+                    continue;
+                };
+                if !t.points.is_stable() {
+                    continue;
+                }
+                let target = f.detection_target[di];
+                let level = scene.params.level_of(target);
+                let e = [0, 1, 2].map(|a| p[a] - f.truth_mm[target][a]);
+                errs[level].push((e[0] * e[0] + e[1] * e[1] + e[2] * e[2]).sqrt());
+                inside[level] += u64::from((0..3).all(|a| e[a].abs() < CAPTURE_BOX_MM[a]));
+                conf[level] += t.points.confidence();
+            }
+        }
+    }
+    Ok([0, 1, 2, 3].map(|l| {
+        let n = errs[l].len();
+        errs[l].sort_by(f64::total_cmp);
+        let median = if n > 0 { errs[l][n / 2] } else { 0.0 };
+        (n as u64, inside[l], median, conf[l] / n.max(1) as f64)
+    }))
 }
 
 fn pct(x: f64) -> String {
@@ -565,6 +616,43 @@ pub fn build_report(
         md,
         "\n| preset | tracks stable | first detection to stable, median s | max s |\n|---|---|---|---|\n{stable_lines}"
     )?;
+
+    // Picking points behind leaves.
+    writeln!(
+        md,
+        "\n## Picking points behind leaves\n\n\
+         The same scenes with a leaf 40 mm in front of each junction covering 0, 15, 40 or 70 % of its \
+         patch from one side (two junctions per level, no whole-patch outliers). Stable smoothed \
+         points inside the jaws' capture box (|x| < {}, |y| < {}, |z| < {} mm, camera frame). \
+         `center median` is the paper's depth at the box center (the default preset before it \
+         looked past the leaf).\n\n\
+         | preset | junction depth | level | stable points | inside the capture box % | median error mm | mean confidence |\n\
+         |---|---|---|---|---|---|---|",
+        CAPTURE_BOX_MM[0], CAPTURE_BOX_MM[1], CAPTURE_BOX_MM[2]
+    )?;
+    for (p, depth) in [
+        (TrackingPreset::Paper, JunctionDepth::CenterMedian),
+        (TrackingPreset::Default, JunctionDepth::CenterMedian),
+        (TrackingPreset::Default, JunctionDepth::BehindOccluder),
+    ] {
+        progress(&format!("behind leaves: {p}, {depth:?}"));
+        let cfg = TrackingConfig {
+            junction_depth: depth,
+            ..TrackingConfig::preset(p)
+        };
+        let rows = evaluate_occlusion(&cfg, seeds, frames)?;
+        let name = match depth {
+            JunctionDepth::CenterMedian => "center median",
+            JunctionDepth::BehindOccluder => "behind occluder",
+        };
+        for (level, (n, ok, median, conf)) in OCCLUSION_LEVELS.iter().zip(rows) {
+            writeln!(
+                md,
+                "| {p} | {name} | {level} | {n} | {} | {median:.1} | {conf:.2} |",
+                pct(ok as f64 / n.max(1) as f64)
+            )?;
+        }
+    }
     Ok((md, files))
 }
 
@@ -632,6 +720,7 @@ mod tests {
             "Table 4",
             "Tables 5 and 6",
             "The 3D stage",
+            "Picking points behind leaves",
             "| 0.9 | 400 | 41 |",
         ] {
             assert!(md.contains(t), "{t}");
@@ -640,6 +729,34 @@ mod tests {
         assert!(files
             .iter()
             .any(|(p, _)| p == "mot/crossing-0/default-fusion.txt"));
+    }
+}
+
+#[cfg(test)]
+mod occlusion_tests {
+    use super::*;
+
+    /// The default preset's junction depth keeps heavily covered junctions inside the jaws
+    /// where the center median reads the leaf.
+    #[test]
+    fn looking_past_the_leaf_keeps_covered_junctions_in_reach() {
+        let run = |depth| {
+            let cfg = TrackingConfig {
+                junction_depth: depth,
+                ..TrackingConfig::preset(TrackingPreset::Default)
+            };
+            evaluate_occlusion(&cfg, 1, 90).expect("runs")
+        };
+        let old = run(JunctionDepth::CenterMedian);
+        let new = run(JunctionDepth::BehindOccluder);
+        let share = |r: &OcclusionRow| r.1 as f64 / r.0.max(1) as f64;
+        assert!(share(&old[3]) < 0.2, "center median, heavy: {old:?}");
+        assert!(share(&new[3]) > 0.8, "behind occluder, heavy: {new:?}");
+        for l in 0..3 {
+            assert!(share(&new[l]) >= share(&old[l]) - 0.02, "level {l}: {old:?} vs {new:?}");
+        }
+        // Confidence falls with the share of the fruit that shows.
+        assert!(new[0].3 > new[3].3 + 0.2, "{new:?}");
     }
 }
 

@@ -32,6 +32,11 @@ pub struct Scene3dParams {
     pub half_box_px: f64,
     /// Background depth, mm.
     pub background_mm: u16,
+    /// A leaf in front of target `i` covers this share of its patch from the left, the
+    /// center included once it is over one half (cycled over the targets; 0: no leaf).
+    pub leaf_cover: [f64; 4],
+    /// How far in front of the junction the leaf is, mm.
+    pub leaf_in_front_mm: f64,
     pub seed: u64,
 }
 
@@ -54,8 +59,27 @@ impl Scene3dParams {
             miss_probability: 0.05,
             half_box_px: 14.0,
             background_mm: 1500,
+            leaf_cover: [0.0; 4],
+            leaf_in_front_mm: 40.0,
             seed,
         }
+    }
+
+    /// The same peppers behind leaves: two targets per occlusion level of the paper (none,
+    /// light, moderate, heavy: 0, 15, 40 and 70 % of the patch covered), the leaf 40 mm in
+    /// front, no whole-patch outliers.
+    pub fn behind_leaves(seed: u64) -> Self {
+        Self {
+            targets: 8,
+            outlier_probability: 0.0,
+            leaf_cover: [0.0, 0.15, 0.4, 0.7],
+            ..Self::peppers(seed)
+        }
+    }
+
+    /// The occlusion level of target `i` (0 none .. 3 heavy).
+    pub fn level_of(&self, i: usize) -> usize {
+        i % 4
     }
 }
 
@@ -163,14 +187,20 @@ impl Scene3d {
                 0.0
             };
             let hb = p.half_box_px;
+            let leaf_right = uv[0] - hb + 2.0 * hb * p.leaf_cover[i % 4];
             let (x0, x1) = ((uv[0] - hb).max(0.0) as usize, ((uv[0] + hb) as usize).min(w - 1));
             let (y0, y1) = ((uv[1] - hb).max(0.0) as usize, ((uv[1] + hb) as usize).min(h - 1));
             for y in y0..=y1 {
                 for x in x0..=x1 {
+                    let leaf = if p.leaf_cover[i % 4] > 0.0 && (x as f64) < leaf_right {
+                        p.leaf_in_front_mm
+                    } else {
+                        0.0
+                    };
                     let v = if self.rng.random_bool(p.hole_probability) {
                         0
                     } else {
-                        (truth[2] + offset + normal(&mut self.rng, sigma))
+                        (truth[2] + offset - leaf + normal(&mut self.rng, sigma))
                             .round()
                             .clamp(1.0, 65535.0) as u16
                     };
