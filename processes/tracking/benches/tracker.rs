@@ -1,5 +1,9 @@
 //! Per-frame cost of association + Kalman filtering (no 3D stage) for 10, 50 and 200 targets,
 //! with the default and the paper preset side by side. Target: under 20 us for 10 targets.
+//!
+//! With `PEPPER_BENCH_MOT=FILE` (MOTChallenge detections) also the whole offline tracker on
+//! that file, for the side-by-side with the Python reference (`tools/eval/reference_tracker.py
+//! FILE OUT --mode paper --repeat N` on the same file; docs/tracking.md).
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
 use pepper_config::{TrackingConfig, TrackingPreset};
@@ -43,6 +47,21 @@ fn bench(c: &mut Criterion) {
                 });
             });
         }
+    }
+    g.finish();
+    let Ok(path) = std::env::var("PEPPER_BENCH_MOT") else {
+        return;
+    };
+    let rows = match pepper_tracking::mot::read_mot(std::path::Path::new(&path)) {
+        Ok(rows) => rows,
+        Err(e) => panic!("PEPPER_BENCH_MOT: {e}"),
+    };
+    let mut g = c.benchmark_group("offline_file");
+    for preset in TrackingPreset::ALL {
+        let cfg = TrackingConfig::preset(preset);
+        g.bench_function(preset.name(), |b| {
+            b.iter(|| pepper_tracking::offline::track_mot_rows(black_box(&rows), &cfg, None).map(|r| r.1))
+        });
     }
     g.finish();
 }
