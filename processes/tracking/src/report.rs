@@ -14,6 +14,7 @@ use crate::synth3d::{Frame3d, Scene3d, Scene3dParams};
 use crate::tracker::{noise_matrices, Tracker};
 use anyhow::Context as _;
 use pepper_config::{JunctionDepth, TrackingConfig, TrackingPreset};
+use pepper_shared_types::stats::percentile_sorted;
 use rand::SeedableRng;
 use std::fmt::Write as _;
 use std::path::PathBuf;
@@ -172,7 +173,7 @@ fn point_stats(errors: &mut [f64], jumps: &[f64]) -> PointStats {
     PointStats {
         samples: n as u64,
         mean_mm: errors.iter().sum::<f64>() / n as f64,
-        p95_mm: errors[((n as f64 * 0.95) as usize).min(n - 1)],
+        p95_mm: percentile_sorted(errors, 95.0).unwrap_or(0.0),
         max_mm: errors[n - 1],
         jitter_mm: if jumps.is_empty() {
             0.0
@@ -274,7 +275,7 @@ pub fn evaluate_3d(cfg: &TrackingConfig, seeds: u64, frames: u32) -> anyhow::Res
     rep.stable = point_stats(e3, &jumps[3]);
     to_stable.sort_by(f64::total_cmp);
     if !to_stable.is_empty() {
-        rep.to_stable_median_s = to_stable[to_stable.len() / 2];
+        rep.to_stable_median_s = percentile_sorted(&to_stable, 50.0).unwrap_or(0.0);
         rep.to_stable_max_s = to_stable[to_stable.len() - 1];
     }
     Ok(rep)
@@ -326,7 +327,7 @@ pub fn evaluate_occlusion(cfg: &TrackingConfig, seeds: u64, frames: u32) -> anyh
     Ok([0, 1, 2, 3].map(|l| {
         let n = errs[l].len();
         errs[l].sort_by(f64::total_cmp);
-        let median = if n > 0 { errs[l][n / 2] } else { 0.0 };
+        let median = percentile_sorted(&errs[l], 50.0).unwrap_or(0.0);
         (n as u64, inside[l], median, conf[l] / n.max(1) as f64)
     }))
 }
