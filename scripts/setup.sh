@@ -63,7 +63,7 @@ if [ -f "$REQ" ]; then
   want=$(sha256sum "$REQ" | cut -d' ' -f1)
   if [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; then
     say "installing Python tools from $REQ"
-    "$VENV/bin/python" -m pip install -q --disable-pip-version-check -r "$REQ"
+    "$VENV/bin/python" -m pip install --disable-pip-version-check -r "$REQ"
     echo "$want" > "$stamp"
   fi
 fi

@@ -7,6 +7,10 @@ DIR/mot/<scenario>-<seed>/ holds gt.txt and one result file per method
 (<preset>-iou.txt, <preset>-fusion.txt). Prints one Markdown row per scenario and method with
 MOTA, IDF1 and ID switches summed over the seeds (IoU threshold 0.5, as the Rust scorer uses),
 so the figures can be set beside the report's own. Needs `pip install motmetrics`.
+
+       tools/eval/motmetrics_score.py --gt GT.txt RESULT.txt...
+scores each result file against one ground truth (a MOTChallenge sequence such as the
+TUD-Campus and TUD-Stadtmitte files py-motmetrics ships): one Markdown row per file.
 """
 import sys
 from collections import defaultdict
@@ -43,7 +47,18 @@ def accumulate(gt_path, res_path):
     return acc
 
 
+def score_files(gt, results):
+    mh = mm.metrics.create()
+    print("| result | MOTA | IDF1 | ID switches |")
+    print("|---|---|---|---|")
+    for res in results:
+        s = mh.compute(accumulate(gt, res), metrics=["mota", "idf1", "num_switches"])
+        print(f"| {res} | {s['mota'].iloc[0]:.3f} | {s['idf1'].iloc[0]:.3f} | {int(s['num_switches'].iloc[0])} |")
+
+
 def main():
+    if len(sys.argv) > 2 and sys.argv[1] == "--gt":
+        return score_files(sys.argv[2], sys.argv[3:])
     root = Path(sys.argv[1] if len(sys.argv) > 1 else "target/eval/tracking") / "mot"
     groups = defaultdict(list)
     for seq in sorted(p for p in root.iterdir() if p.is_dir()):
