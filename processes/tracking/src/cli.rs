@@ -117,8 +117,9 @@ mod tests {
         track: TrackArgs,
     }
 
-    fn tmp(name: &str) -> PathBuf {
-        let d = std::env::temp_dir().join(format!("pepper-tracking-cli-{}", std::process::id()));
+    /// A file in a folder of the test's own: tests run in parallel and each removes its folder.
+    fn tmp(test: &str, name: &str) -> PathBuf {
+        let d = std::env::temp_dir().join(format!("pepper-tracking-cli-{}-{test}", std::process::id()));
         std::fs::create_dir_all(&d).expect("tmp dir");
         d.join(name)
     }
@@ -152,7 +153,7 @@ mod tests {
     /// different detections for the track (see `tracker::tests`), written differently.
     #[test]
     fn iou_only_flag_changes_the_association() {
-        let det = tmp("crafted.txt");
+        let det = tmp("iou-only", "crafted.txt");
         let mut text = String::new();
         for f in 1..=30 {
             text += &format!("{f},-1,80,80,40,40,0.9\n");
@@ -161,7 +162,7 @@ mod tests {
         text += "31,-1,70,70,60,60,0.9\n31,-1,92,80,40,40,0.9\n";
         std::fs::write(&det, text).expect("write");
         let run = |iou_only: bool| {
-            let out = tmp(if iou_only { "iou.txt" } else { "fusion.txt" });
+            let out = tmp("iou-only", if iou_only { "iou.txt" } else { "fusion.txt" });
             let args = TrackArgs {
                 det: Some(det.clone()),
                 sequence: None,
@@ -190,12 +191,13 @@ mod tests {
             (i31.w_px - 40.0).abs() < 1e-6,
             "IoU alone took the shifted box: {i31:?}"
         );
+        let _ = std::fs::remove_dir_all(det.parent().expect("dir"));
     }
 
     #[test]
     fn runs_end_to_end_on_files() {
-        let det = tmp("det.txt");
-        let out = tmp("res.txt");
+        let det = tmp("end-to-end", "det.txt");
+        let out = tmp("end-to-end", "res.txt");
         let mut text = String::new();
         for f in 1..=10 {
             text += &format!("{f},-1,{},10,20,20,0.9\n", 10 + f);
@@ -218,7 +220,7 @@ mod tests {
         let e = run_track(&args).expect_err("malformed");
         assert!(format!("{e:#}").contains("det.txt:2:"), "{e:#}");
         // A config file's tracking section is used.
-        let cfg = tmp("c.toml");
+        let cfg = tmp("end-to-end", "c.toml");
         std::fs::write(&cfg, "[tracking]\npreset = \"paper\"\nsmoothing_alpha = 7\n").expect("write");
         let e = tracking_config(Some(&cfg), None).expect_err("invalid");
         assert!(format!("{e:#}").contains("tracking.smoothing_alpha"), "{e:#}");
