@@ -207,6 +207,28 @@ type TrackSeen = (usize, u32, Option<u32>, [Option<[f64; 3]>; 4]);
 /// Ratios of one noise setting on one track.
 type RatioFn<'a> = &'a dyn Fn(&[[f64; 2]]) -> Option<(f64, f64)>;
 
+/// Steps a fresh tracker with depth through `frames` frames of the scene `params` describes,
+/// showing each frame and the tracker after its step to `visit`.
+fn replay_scene(
+    cfg: &TrackingConfig,
+    params: Scene3dParams,
+    frames: u32,
+    mut visit: impl FnMut(u32, &Tracker, &Frame3d, &Scene3dParams),
+) -> anyhow::Result<()> {
+    let mut scene = Scene3d::new(params);
+    let (w, h) = (scene.params.width_px, scene.params.height_px);
+    let mut tracker = Tracker::new(cfg, 1)?;
+    let mut f = Frame3d::default();
+    for frame in 0..frames {
+        scene.next_frame(&mut f);
+        let plane = crate::depth::DepthPlane::new(w, h, &f.depth_z16)?;
+        let depth = DepthInput::new(plane, scene.intrinsics, 0.001)?;
+        tracker.step(&f.detections, 1.0, Some(&depth))?;
+        visit(frame, &tracker, &f, &scene.params);
+    }
+    Ok(())
+}
+
 /// Runs the tracker with depth on synthetic 3D scenes and scores its picking points.
 pub fn evaluate_3d(cfg: &TrackingConfig, seeds: u64, frames: u32) -> anyhow::Result<Point3dReport> {
     let dist = |a: [f64; 3], b: [f64; 3]| {
@@ -217,49 +239,46 @@ pub fn evaluate_3d(cfg: &TrackingConfig, seeds: u64, frames: u32) -> anyhow::Res
     let mut to_stable = Vec::new();
     let mut rep = Point3dReport::default();
     for seed in 0..seeds {
-        let mut scene = Scene3d::new(Scene3dParams::peppers(seed));
-        let (w, h) = (scene.params.width_px, scene.params.height_px);
-        let mut tracker = Tracker::new(cfg, 1)?;
-        let mut f = Frame3d::default();
         // Per track id: target, first frame, stable-at frame, previous error vectors.
         let mut info: std::collections::HashMap<u64, TrackSeen> = Default::default();
-        for frame in 0..frames {
-            scene.next_frame(&mut f);
-            let plane = crate::depth::DepthPlane::new(w, h, &f.depth_z16)?;
-            let depth = DepthInput::new(plane, scene.intrinsics, 0.001)?;
-            tracker.step(&f.detections, 1.0, Some(&depth))?;
-            for t in tracker.tracks() {
-                let Some(di) = t.detection_index else { continue };
-                let target = f.detection_target[di];
-                let e = info.entry(t.id).or_insert((target, frame, None, [None; 4]));
-                let truth = f.truth_mm[target];
-                let stable = t.points.is_stable();
-                if stable && e.2.is_none() {
-                    e.2 = Some(frame);
-                }
-                if t.last_point.rejected > 0 {
-                    rep.frames_with_outlier_rejected += 1;
-                }
-                let est = [
-                    t.last_point.raw_mm,
-                    t.last_point.filtered_mm,
-                    t.points.smoothed_mm(),
-                    if stable { t.points.smoothed_mm() } else { None },
-                ];
-                for k in 0..4 {
-                    let Some(p) = est[k] else {
-                        e.3[k] = None;
-                        continue;
-                    };
-                    let ev = [p[0] - truth[0], p[1] - truth[1], p[2] - truth[2]];
-                    errs[k].push(dist(p, truth));
-                    if let Some(prev) = e.3[k] {
-                        jumps[k].push(dist(ev, prev));
+        replay_scene(
+            cfg,
+            Scene3dParams::peppers(seed),
+            frames,
+            |frame, tracker, f, _| {
+                for t in tracker.tracks() {
+                    let Some(di) = t.detection_index else { continue };
+                    let target = f.detection_target[di];
+                    let e = info.entry(t.id).or_insert((target, frame, None, [None; 4]));
+                    let truth = f.truth_mm[target];
+                    let stable = t.points.is_stable();
+                    if stable && e.2.is_none() {
+                        e.2 = Some(frame);
                     }
-                    e.3[k] = Some(ev);
+                    if t.last_point.rejected > 0 {
+                        rep.frames_with_outlier_rejected += 1;
+                    }
+                    let est = [
+                        t.last_point.raw_mm,
+                        t.last_point.filtered_mm,
+                        t.points.smoothed_mm(),
+                        if stable { t.points.smoothed_mm() } else { None },
+                    ];
+                    for k in 0..4 {
+                        let Some(p) = est[k] else {
+                            e.3[k] = None;
+                            continue;
+                        };
+                        let ev = [p[0] - truth[0], p[1] - truth[1], p[2] - truth[2]];
+                        errs[k].push(dist(p, truth));
+                        if let Some(prev) = e.3[k] {
+                            jumps[k].push(dist(ev, prev));
+                        }
+                        e.3[k] = Some(ev);
+                    }
                 }
-            }
-        }
+            },
+        )?;
         for (_, first, stable_at, _) in info.values() {
             rep.tracks += 1;
             if let Some(s) = stable_at {
@@ -294,35 +313,36 @@ pub type OcclusionRow = (u64, u64, f64, f64);
 
 /// Runs the tracker on scenes with leaves in front of the junctions and scores the stable
 /// smoothed points per occlusion level.
-pub fn evaluate_occlusion(cfg: &TrackingConfig, seeds: u64, frames: u32) -> anyhow::Result<[OcclusionRow; 4]> {
+pub fn evaluate_occlusion(
+    cfg: &TrackingConfig,
+    seeds: u64,
+    frames: u32,
+) -> anyhow::Result<[OcclusionRow; 4]> {
     let mut errs: [Vec<f64>; 4] = Default::default();
     let mut inside = [0u64; 4];
     let mut conf = [0.0f64; 4];
     for seed in 0..seeds {
-        let mut scene = Scene3d::new(Scene3dParams::behind_leaves(seed));
-        let (w, h) = (scene.params.width_px, scene.params.height_px);
-        let mut tracker = Tracker::new(cfg, 1)?;
-        let mut f = Frame3d::default();
-        for _ in 0..frames {
-            scene.next_frame(&mut f);
-            let plane = crate::depth::DepthPlane::new(w, h, &f.depth_z16)?;
-            let depth = DepthInput::new(plane, scene.intrinsics, 0.001)?;
-            tracker.step(&f.detections, 1.0, Some(&depth))?;
-            for t in tracker.tracks() {
-                let (Some(di), Some(p)) = (t.detection_index, t.points.smoothed_mm()) else {
-                    continue;
-                };
-                if !t.points.is_stable() {
-                    continue;
+        replay_scene(
+            cfg,
+            Scene3dParams::behind_leaves(seed),
+            frames,
+            |_, tracker, f, params| {
+                for t in tracker.tracks() {
+                    let (Some(di), Some(p)) = (t.detection_index, t.points.smoothed_mm()) else {
+                        continue;
+                    };
+                    if !t.points.is_stable() {
+                        continue;
+                    }
+                    let target = f.detection_target[di];
+                    let level = params.level_of(target);
+                    let e = [0, 1, 2].map(|a| p[a] - f.truth_mm[target][a]);
+                    errs[level].push((e[0] * e[0] + e[1] * e[1] + e[2] * e[2]).sqrt());
+                    inside[level] += u64::from((0..3).all(|a| e[a].abs() < CAPTURE_BOX_MM[a]));
+                    conf[level] += t.points.confidence();
                 }
-                let target = f.detection_target[di];
-                let level = scene.params.level_of(target);
-                let e = [0, 1, 2].map(|a| p[a] - f.truth_mm[target][a]);
-                errs[level].push((e[0] * e[0] + e[1] * e[1] + e[2] * e[2]).sqrt());
-                inside[level] += u64::from((0..3).all(|a| e[a].abs() < CAPTURE_BOX_MM[a]));
-                conf[level] += t.points.confidence();
-            }
-        }
+            },
+        )?;
     }
     Ok([0, 1, 2, 3].map(|l| {
         let n = errs[l].len();
@@ -356,8 +376,9 @@ pub fn build_report(
          Synthetic sequences with ground truth (`processes/tracking/src/synth.rs`, `synth3d.rs`), \
          {seeds} seed(s) per scenario, summed. Scored at IoU 0.5 against ground truth with the \
          py-motmetrics matching rules (`eval.rs`). `paper` is the paper's exact setting, \
-         `default` the shipped one (box-size noise model, predicted box, IoU gate 0.3, cascade, \
-         MAD outlier rule, K = 5).\n"
+         `default` the shipped one (box-size noise model, predicted box, IoU gate 0.3, one global \
+         assignment with IoU recovery, confirmation after 2 hits, base-frame state, junction \
+         depth behind the occluder, MAD outlier rule, K = 5).\n"
     )?;
 
     // Table 3.
@@ -754,7 +775,10 @@ mod occlusion_tests {
         assert!(share(&old[3]) < 0.2, "center median, heavy: {old:?}");
         assert!(share(&new[3]) > 0.8, "behind occluder, heavy: {new:?}");
         for l in 0..3 {
-            assert!(share(&new[l]) >= share(&old[l]) - 0.02, "level {l}: {old:?} vs {new:?}");
+            assert!(
+                share(&new[l]) >= share(&old[l]) - 0.02,
+                "level {l}: {old:?} vs {new:?}"
+            );
         }
         // Confidence falls with the share of the fruit that shows.
         assert!(new[0].3 > new[3].3 + 0.2, "{new:?}");
