@@ -823,6 +823,20 @@ mod crossing_tests {
                     other.idf1
                 );
             }
+            // The plain IoU tracker of tools/eval/reference_tracker.py (gate 0.3, coasting 5
+            // frames), the baseline of the real-sequence evaluation in docs/tracking.md.
+            let plain = TrackingConfig {
+                iou_gate: 0.3,
+                max_frames_missing: 5,
+                ..preset_cfg(TrackingPreset::Paper, true)
+            };
+            let plain = run_scored(&seqs, &plain).expect("runs").0;
+            assert!(
+                default.idf1 >= plain.idf1 - 0.005,
+                "{name}: default {:.3} < plain IoU {:.3}",
+                default.idf1,
+                plain.idf1
+            );
         }
     }
 }
