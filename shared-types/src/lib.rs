@@ -7,8 +7,11 @@
 //! panic a stage.
 
 pub mod frame;
+pub mod frame_pipe;
+pub mod ids;
 pub mod ipc;
 pub mod messages;
+pub mod operator;
 pub mod reject;
 pub mod services;
 pub mod stage;
@@ -16,13 +19,16 @@ pub mod stats;
 pub mod time;
 
 pub use frame::*;
+pub use ids::*;
 pub use messages::*;
+pub use operator::*;
 pub use reject::*;
 pub use services::*;
 
 /// Bumped whenever the layout or meaning of any message changes.
-/// 2: tracks carry the base-frame picking point and its confidence.
-pub const FORMAT_VERSION: u32 = 2;
+/// 2: operator requests and replies (pepper-operator).
+/// 3: tracks carry the base-frame picking point, its confidence and the confirmed and occluded flags.
+pub const FORMAT_VERSION: u32 = 3;
 
 /// A row-major 4x4 homogeneous transform, `a_T_b` maps points in frame `b` to frame `a`.
 pub type Transform4 = [f64; 16];

@@ -97,7 +97,9 @@ impl Postprocessor {
                 }
             }
             // NaN scores fail this comparison and are dropped, like in torch.
-            if best > params.confidence_threshold {
+            // A negative size is not a box (a damaged model): kept, it would invert to
+            // min > max and every consumer would reject the whole list (found by fuzzing).
+            if best > params.confidence_threshold && w[i] >= 0.0 && h[i] >= 0.0 {
                 let (half_w, half_h) = (w[i] / 2.0, h[i] / 2.0);
                 let c = Candidate {
                     x_min: cx[i] - half_w,
@@ -144,21 +146,25 @@ impl Postprocessor {
         &self.kept
     }
 
+    /// The kept boxes mapped into frame pixels, most confident first.
+    pub fn frame_detections<'a>(&'a self, letterbox: &'a Letterbox) -> impl Iterator<Item = Detection> + 'a {
+        self.kept.iter().map(move |c| Detection {
+            bbox: PixelBox {
+                x_min_px: letterbox.x_to_frame(c.x_min),
+                y_min_px: letterbox.y_to_frame(c.y_min),
+                x_max_px: letterbox.x_to_frame(c.x_max),
+                y_max_px: letterbox.y_to_frame(c.y_max),
+            },
+            confidence: c.score.clamp(0.0, 1.0),
+            class_id: c.class_id,
+        })
+    }
+
     /// Maps the kept boxes into frame pixels and writes the most confident
     /// [`MAX_DETECTIONS`] of them into `list` (which keeps its header fields).
     pub fn fill(&self, letterbox: &Letterbox, list: &mut DetectionList) {
         list.count = 0;
-        for c in self.kept.iter().take(MAX_DETECTIONS) {
-            let d = Detection {
-                bbox: PixelBox {
-                    x_min_px: letterbox.x_to_frame(c.x_min),
-                    y_min_px: letterbox.y_to_frame(c.y_min),
-                    x_max_px: letterbox.x_to_frame(c.x_max),
-                    y_max_px: letterbox.y_to_frame(c.y_max),
-                },
-                confidence: c.score.clamp(0.0, 1.0),
-                class_id: c.class_id,
-            };
+        for d in self.frame_detections(letterbox).take(MAX_DETECTIONS) {
             list.push(d);
         }
     }
@@ -262,6 +268,25 @@ mod tests {
         assert!(p.run(&t, l, P));
         assert_eq!(p.kept().len(), 1);
         assert_eq!(p.kept()[0].score, 0.7);
+    }
+
+    #[test]
+    fn negative_sizes_are_not_boxes_and_never_spoil_the_list() {
+        // Fuzz regression: one inverted box made DetectionList::validate reject every box.
+        let (t, l) = tensor(&[
+            (100.0, 100.0, -20.0, 10.0, &[0.9]),
+            (100.0, 100.0, 10.0, -0.5, &[0.9]),
+            (300.0, 100.0, 20.0, 10.0, &[0.8]),
+        ]);
+        let mut p = Postprocessor::default();
+        assert!(p.run(&t, l, P));
+        assert_eq!(p.kept().len(), 1);
+        assert_eq!(p.kept()[0].score, 0.8);
+        let lb = Letterbox::new(640, 640, 640, 640).expect("geometry");
+        let mut list = DetectionList::default();
+        p.fill(&lb, &mut list);
+        assert_eq!(list.validate(), Ok(()));
+        assert_eq!(list.count, 1);
     }
 
     #[test]
