@@ -26,7 +26,9 @@ pub use reject::*;
 pub use services::*;
 
 /// Bumped whenever the layout or meaning of any message changes.
-pub const FORMAT_VERSION: u32 = 2;
+/// 2: operator requests and replies (pepper-operator).
+/// 3: tracks carry the base-frame picking point, its confidence and the confirmed and occluded flags.
+pub const FORMAT_VERSION: u32 = 3;
 
 /// A row-major 4x4 homogeneous transform, `a_T_b` maps points in frame `b` to frame `a`.
 pub type Transform4 = [f64; 16];

@@ -50,6 +50,12 @@ pub fn tracking_config(
     }
 }
 
+/// The preset and association a run used, for its summary line.
+fn method(cfg: &TrackingConfig) -> String {
+    let assoc = if cfg.iou_only { ", IoU only" } else { "" };
+    format!("preset {}{assoc}", cfg.preset)
+}
+
 /// Runs `pepper track`.
 pub fn run_track(args: &TrackArgs) -> anyhow::Result<()> {
     let mut cfg = tracking_config(args.config.as_deref(), args.preset)?;
@@ -68,15 +74,14 @@ pub fn run_track(args: &TrackArgs) -> anyhow::Result<()> {
             .with_context(|| format!("tracking sequence {}", dir.display()))?;
         write_file(&args.out, &csv)?;
         eprintln!(
-            "tracked {} frames of {} ({} without depth): {} tracks, {} rows -> {} (preset {}{})",
+            "tracked {} frames of {} ({} without depth): {} tracks, {} rows -> {} ({})",
             s.frames,
             dir.display(),
             s.frames_without_depth,
             s.tracks_born,
             s.rows,
             args.out.display(),
-            cfg.preset,
-            if cfg.iou_only { ", IoU only" } else { "" },
+            method(&cfg),
         );
         return Ok(());
     }
@@ -88,7 +93,7 @@ pub fn run_track(args: &TrackArgs) -> anyhow::Result<()> {
         .with_context(|| format!("tracking {}", det.display()))?;
     write_file(&args.out, &format_results(&out))?;
     eprintln!(
-        "tracked {} frames, {} detections ({} below --min-confidence, {} malformed): {} tracks, {} result rows -> {} (preset {}{})",
+        "tracked {} frames, {} detections ({} below --min-confidence, {} malformed): {} tracks, {} result rows -> {} ({})",
         summary.frames,
         summary.detections,
         summary.detections_filtered,
@@ -96,8 +101,7 @@ pub fn run_track(args: &TrackArgs) -> anyhow::Result<()> {
         summary.tracks_born,
         summary.result_rows,
         args.out.display(),
-        cfg.preset,
-        if cfg.iou_only { ", IoU only" } else { "" },
+        method(&cfg),
     );
     Ok(())
 }
@@ -113,8 +117,9 @@ mod tests {
         track: TrackArgs,
     }
 
-    fn tmp(name: &str) -> PathBuf {
-        let d = std::env::temp_dir().join(format!("pepper-tracking-cli-{}", std::process::id()));
+    /// A file in a folder of the test's own: tests run in parallel and each removes its folder.
+    fn tmp(test: &str, name: &str) -> PathBuf {
+        let d = std::env::temp_dir().join(format!("pepper-tracking-cli-{}-{test}", std::process::id()));
         std::fs::create_dir_all(&d).expect("tmp dir");
         d.join(name)
     }
@@ -144,10 +149,55 @@ mod tests {
         assert_eq!(c.track.sequence, Some(PathBuf::from("dir")));
     }
 
+    /// `--iou-only` takes effect: a crafted file where IoU alone and the fused cost pick
+    /// different detections for the track (see `tracker::tests`), written differently.
+    #[test]
+    fn iou_only_flag_changes_the_association() {
+        let det = tmp("iou-only", "crafted.txt");
+        let mut text = String::new();
+        for f in 1..=30 {
+            text += &format!("{f},-1,80,80,40,40,0.9\n");
+        }
+        // a: on the track's center, larger (IoU 0.44); b: its size, 12 px off (IoU 0.54).
+        text += "31,-1,70,70,60,60,0.9\n31,-1,92,80,40,40,0.9\n";
+        std::fs::write(&det, text).expect("write");
+        let run = |iou_only: bool| {
+            let out = tmp("iou-only", if iou_only { "iou.txt" } else { "fusion.txt" });
+            let args = TrackArgs {
+                det: Some(det.clone()),
+                sequence: None,
+                out: out.clone(),
+                iou_only,
+                config: None,
+                preset: Some(TrackingPreset::Default),
+                min_confidence: None,
+            };
+            run_track(&args).expect("runs");
+            let rows = read_mot(&out).expect("results");
+            let last = rows.iter().find(|r| r.frame == 31 && r.id == 1).copied();
+            (
+                std::fs::read_to_string(&out).expect("written"),
+                last.expect("track 1 in frame 31"),
+            )
+        };
+        let (fusion, f31) = run(false);
+        let (iou, i31) = run(true);
+        assert_ne!(fusion, iou, "--iou-only must change the result");
+        assert!(
+            (f31.w_px - 60.0).abs() < 1e-6,
+            "fusion took the box on the track: {f31:?}"
+        );
+        assert!(
+            (i31.w_px - 40.0).abs() < 1e-6,
+            "IoU alone took the shifted box: {i31:?}"
+        );
+        let _ = std::fs::remove_dir_all(det.parent().expect("dir"));
+    }
+
     #[test]
     fn runs_end_to_end_on_files() {
-        let det = tmp("det.txt");
-        let out = tmp("res.txt");
+        let det = tmp("end-to-end", "det.txt");
+        let out = tmp("end-to-end", "res.txt");
         let mut text = String::new();
         for f in 1..=10 {
             text += &format!("{f},-1,{},10,20,20,0.9\n", 10 + f);
@@ -170,7 +220,7 @@ mod tests {
         let e = run_track(&args).expect_err("malformed");
         assert!(format!("{e:#}").contains("det.txt:2:"), "{e:#}");
         // A config file's tracking section is used.
-        let cfg = tmp("c.toml");
+        let cfg = tmp("end-to-end", "c.toml");
         std::fs::write(&cfg, "[tracking]\npreset = \"paper\"\nsmoothing_alpha = 7\n").expect("write");
         let e = tracking_config(Some(&cfg), None).expect_err("invalid");
         assert!(format!("{e:#}").contains("tracking.smoothing_alpha"), "{e:#}");

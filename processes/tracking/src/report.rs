@@ -6,11 +6,13 @@ use crate::depth::DepthInput;
 use crate::eval::{kalman_filtered, kalman_noise_ratios, kalman_noise_ratios_with, score, Scores};
 use crate::mot::{write_file, MotRow};
 use crate::offline::{format_results, track_mot_rows};
-use crate::synth::{crossing, generate, normal, SynthParams, SynthSequence};
+#[cfg(test)]
+use crate::synth::crossing;
+use crate::synth::{crossing_eval, generate, normal, Scenario, SynthParams, SynthSequence, SCENARIOS};
 use crate::synth3d::{Frame3d, Scene3d, Scene3dParams};
 use crate::tracker::{noise_matrices, Tracker};
 use anyhow::Context as _;
-use pepper_config::{TrackingConfig, TrackingPreset};
+use pepper_config::{JunctionDepth, TrackingConfig, TrackingPreset};
 use pepper_report::figures::{Curve, LineLook, LinePanels, Panel};
 use pepper_shared_types::stats::percentile_sorted;
 use rand::SeedableRng;
@@ -60,19 +62,7 @@ fn total(parts: &[Scores]) -> Scores {
     for p in parts {
         add(&mut t, p);
     }
-    let r = |a: f64, b: f64| if b > 0.0 { a / b } else { 0.0 };
-    t.mota = 1.0
-        - r(
-            (t.misses + t.false_positives + t.id_switches) as f64,
-            t.gt_boxes as f64,
-        );
-    t.idf1 = r(2.0 * t.idtp as f64, (t.gt_boxes + t.hyp_boxes) as f64);
-    t.id_matching_rate = r(t.pair_id_matches as f64, t.pairs as f64);
-    t.association_accuracy = r(
-        (t.matches - t.id_switches.min(t.matches)) as f64,
-        t.matches as f64,
-    );
-    t.miss_rate = r(t.misses as f64, t.gt_boxes as f64);
+    t.finish_ratios();
     t
 }
 
@@ -87,43 +77,33 @@ fn run_scored(seqs: &[SynthSequence], cfg: &TrackingConfig) -> anyhow::Result<(S
     Ok((total(&parts), results))
 }
 
-/// The scenarios of Table 4.
+/// The scenarios of Table 4: the table of [`crate::synth::SCENARIOS`] with `crossing` after
+/// `cluster`.
 pub fn scenarios(seeds: u64, frames: u32) -> Vec<(&'static str, &'static str, Vec<SynthSequence>)> {
-    let many = |f: fn(u64) -> SynthParams| {
-        (0..seeds)
-            .map(|s| generate(&SynthParams { frames, ..f(s) }))
-            .collect::<Vec<_>>()
-    };
-    vec![
-        (
-            "peppers",
-            "8 peppers in a breeze, 1280x720, boxes 30-60 px, sway 0.15 h, jitter 0.03 h",
-            many(SynthParams::peppers),
-        ),
-        (
-            "peppers-calm",
-            "the same peppers on a still day: sway 0.03 h, jitter 0.01 h (sub-pixel)",
-            many(SynthParams::peppers_calm),
-        ),
-        (
-            "cluster",
-            "12 targets in 640x480 moving 1-3 px/frame: boxes overlap often",
-            many(SynthParams::cluster),
-        ),
+    let mut out: Vec<_> = SCENARIOS
+        .iter()
+        .map(|&(s, name, _)| {
+            let seqs = (0..seeds)
+                .map(|seed| {
+                    generate(&SynthParams {
+                        frames,
+                        ..s.params(seed)
+                    })
+                })
+                .collect();
+            (name, s.description(), seqs)
+        })
+        .collect();
+    out.insert(
+        3,
         (
             "crossing",
             "4 pairs of 50 px boxes passing each other at 10 px/frame, rows 0.2 h apart: the boxes \
              overlap for ~8 frames",
-            (0..seeds)
-                .map(|s| crossing(4, 61, 10.0, 50.0, 0.2, 0.03, s))
-                .collect(),
+            (0..seeds).map(crossing_eval).collect(),
         ),
-        (
-            "pedestrians",
-            "15 pedestrian boxes (MOTChallenge scale), 0.5-4 px/frame, 10% misses, 0.5 FP/frame",
-            many(SynthParams::pedestrians),
-        ),
-    ]
+    );
+    out
 }
 
 /// Paper Table 3 (theta, pairs, ID matches, ID switches, rate %).
@@ -227,6 +207,28 @@ type TrackSeen = (usize, u32, Option<u32>, [Option<[f64; 3]>; 4]);
 /// Ratios of one noise setting on one track.
 type RatioFn<'a> = &'a dyn Fn(&[[f64; 2]]) -> Option<(f64, f64)>;
 
+/// Steps a fresh tracker with depth through `frames` frames of the scene `params` describes,
+/// showing each frame and the tracker after its step to `visit`.
+fn replay_scene(
+    cfg: &TrackingConfig,
+    params: Scene3dParams,
+    frames: u32,
+    mut visit: impl FnMut(u32, &Tracker, &Frame3d, &Scene3dParams),
+) -> anyhow::Result<()> {
+    let mut scene = Scene3d::new(params);
+    let (w, h) = (scene.params.width_px, scene.params.height_px);
+    let mut tracker = Tracker::new(cfg, 1)?;
+    let mut f = Frame3d::default();
+    for frame in 0..frames {
+        scene.next_frame(&mut f);
+        let plane = crate::depth::DepthPlane::new(w, h, &f.depth_z16)?;
+        let depth = DepthInput::new(plane, scene.intrinsics, 0.001)?;
+        tracker.step(&f.detections, 1.0, Some(&depth))?;
+        visit(frame, &tracker, &f, &scene.params);
+    }
+    Ok(())
+}
+
 /// Runs the tracker with depth on synthetic 3D scenes and scores its picking points.
 pub fn evaluate_3d(cfg: &TrackingConfig, seeds: u64, frames: u32) -> anyhow::Result<Point3dReport> {
     let dist = |a: [f64; 3], b: [f64; 3]| {
@@ -237,49 +239,46 @@ pub fn evaluate_3d(cfg: &TrackingConfig, seeds: u64, frames: u32) -> anyhow::Res
     let mut to_stable = Vec::new();
     let mut rep = Point3dReport::default();
     for seed in 0..seeds {
-        let mut scene = Scene3d::new(Scene3dParams::peppers(seed));
-        let (w, h) = (scene.params.width_px, scene.params.height_px);
-        let mut tracker = Tracker::new(cfg, 1)?;
-        let mut f = Frame3d::default();
         // Per track id: target, first frame, stable-at frame, previous error vectors.
         let mut info: std::collections::HashMap<u64, TrackSeen> = Default::default();
-        for frame in 0..frames {
-            scene.next_frame(&mut f);
-            let plane = crate::depth::DepthPlane::new(w, h, &f.depth_z16)?;
-            let depth = DepthInput::new(plane, scene.intrinsics, 0.001)?;
-            tracker.step(&f.detections, 1.0, Some(&depth))?;
-            for t in tracker.tracks() {
-                let Some(di) = t.detection_index else { continue };
-                let target = f.detection_target[di];
-                let e = info.entry(t.id).or_insert((target, frame, None, [None; 4]));
-                let truth = f.truth_mm[target];
-                let stable = t.points.is_stable();
-                if stable && e.2.is_none() {
-                    e.2 = Some(frame);
-                }
-                if t.last_point.rejected > 0 {
-                    rep.frames_with_outlier_rejected += 1;
-                }
-                let est = [
-                    t.last_point.raw_mm,
-                    t.last_point.filtered_mm,
-                    t.points.smoothed_mm(),
-                    if stable { t.points.smoothed_mm() } else { None },
-                ];
-                for k in 0..4 {
-                    let Some(p) = est[k] else {
-                        e.3[k] = None;
-                        continue;
-                    };
-                    let ev = [p[0] - truth[0], p[1] - truth[1], p[2] - truth[2]];
-                    errs[k].push(dist(p, truth));
-                    if let Some(prev) = e.3[k] {
-                        jumps[k].push(dist(ev, prev));
+        replay_scene(
+            cfg,
+            Scene3dParams::peppers(seed),
+            frames,
+            |frame, tracker, f, _| {
+                for t in tracker.tracks() {
+                    let Some(di) = t.detection_index else { continue };
+                    let target = f.detection_target[di];
+                    let e = info.entry(t.id).or_insert((target, frame, None, [None; 4]));
+                    let truth = f.truth_mm[target];
+                    let stable = t.points.is_stable();
+                    if stable && e.2.is_none() {
+                        e.2 = Some(frame);
                     }
-                    e.3[k] = Some(ev);
+                    if t.last_point.rejected > 0 {
+                        rep.frames_with_outlier_rejected += 1;
+                    }
+                    let est = [
+                        t.last_point.raw_mm,
+                        t.last_point.filtered_mm,
+                        t.points.smoothed_mm(),
+                        if stable { t.points.smoothed_mm() } else { None },
+                    ];
+                    for k in 0..4 {
+                        let Some(p) = est[k] else {
+                            e.3[k] = None;
+                            continue;
+                        };
+                        let ev = [p[0] - truth[0], p[1] - truth[1], p[2] - truth[2]];
+                        errs[k].push(dist(p, truth));
+                        if let Some(prev) = e.3[k] {
+                            jumps[k].push(dist(ev, prev));
+                        }
+                        e.3[k] = Some(ev);
+                    }
                 }
-            }
-        }
+            },
+        )?;
         for (_, first, stable_at, _) in info.values() {
             rep.tracks += 1;
             if let Some(s) = stable_at {
@@ -299,6 +298,58 @@ pub fn evaluate_3d(cfg: &TrackingConfig, seeds: u64, frames: u32) -> anyhow::Res
         rep.to_stable_max_s = to_stable[to_stable.len() - 1];
     }
     Ok(rep)
+}
+
+/// The jaws' capture box of the simulated end-effector, camera frame (mm): 25 mm opening less
+/// a 6 mm peduncle across, the jaw half height, the depth tolerance (tools/tracking).
+pub const CAPTURE_BOX_MM: [f64; 3] = [9.5, 8.0, 10.0];
+
+/// Names of the occlusion levels of [`Scene3dParams::behind_leaves`].
+pub const OCCLUSION_LEVELS: [&str; 4] = ["none", "light", "moderate", "heavy"];
+
+/// Stable picking points per occlusion level: (points, inside the capture box, median error
+/// mm, mean point confidence).
+pub type OcclusionRow = (u64, u64, f64, f64);
+
+/// Runs the tracker on scenes with leaves in front of the junctions and scores the stable
+/// smoothed points per occlusion level.
+pub fn evaluate_occlusion(
+    cfg: &TrackingConfig,
+    seeds: u64,
+    frames: u32,
+) -> anyhow::Result<[OcclusionRow; 4]> {
+    let mut errs: [Vec<f64>; 4] = Default::default();
+    let mut inside = [0u64; 4];
+    let mut conf = [0.0f64; 4];
+    for seed in 0..seeds {
+        replay_scene(
+            cfg,
+            Scene3dParams::behind_leaves(seed),
+            frames,
+            |_, tracker, f, params| {
+                for t in tracker.tracks() {
+                    let (Some(di), Some(p)) = (t.detection_index, t.points.smoothed_mm()) else {
+                        continue;
+                    };
+                    if !t.points.is_stable() {
+                        continue;
+                    }
+                    let target = f.detection_target[di];
+                    let level = params.level_of(target);
+                    let e = [0, 1, 2].map(|a| p[a] - f.truth_mm[target][a]);
+                    errs[level].push((e[0] * e[0] + e[1] * e[1] + e[2] * e[2]).sqrt());
+                    inside[level] += u64::from((0..3).all(|a| e[a].abs() < CAPTURE_BOX_MM[a]));
+                    conf[level] += t.points.confidence();
+                }
+            },
+        )?;
+    }
+    Ok([0, 1, 2, 3].map(|l| {
+        let n = errs[l].len();
+        errs[l].sort_by(f64::total_cmp);
+        let median = percentile_sorted(&errs[l], 50.0).unwrap_or(0.0);
+        (n as u64, inside[l], median, conf[l] / n.max(1) as f64)
+    }))
 }
 
 fn pct(x: f64) -> String {
@@ -325,8 +376,9 @@ pub fn build_report(
          Synthetic sequences with ground truth (`processes/tracking/src/synth.rs`, `synth3d.rs`), \
          {seeds} seed(s) per scenario, summed. Scored at IoU 0.5 against ground truth with the \
          py-motmetrics matching rules (`eval.rs`). `paper` is the paper's exact setting, \
-         `default` the shipped one (box-size noise model, predicted box, IoU gate 0.3, cascade, \
-         MAD outlier rule, K = 5).\n"
+         `default` the shipped one (box-size noise model, predicted box, IoU gate 0.3, one global \
+         assignment with IoU recovery, confirmation after 2 hits, base-frame state, junction \
+         depth behind the occluder, MAD outlier rule, K = 5).\n"
     )?;
 
     // Table 3.
@@ -338,15 +390,17 @@ pub fn build_report(
          the paper's 359 of 400 at theta = 0.9 imply). The gate theta replaces each preset's own."
     )?;
     for (scenario, params) in [
-        (
-            "peppers in a breeze",
-            SynthParams::peppers as fn(u64) -> SynthParams,
-        ),
-        ("peppers on a still day", SynthParams::peppers_calm),
+        ("peppers in a breeze", Scenario::Peppers),
+        ("peppers on a still day", Scenario::PeppersCalm),
     ] {
         progress(&format!("table 3: {scenario}"));
         let seqs: Vec<SynthSequence> = (0..seeds)
-            .map(|s| generate(&SynthParams { frames, ..params(s) }))
+            .map(|s| {
+                generate(&SynthParams {
+                    frames,
+                    ..params.params(s)
+                })
+            })
             .collect();
         writeln!(
             md,
@@ -597,6 +651,43 @@ pub fn build_report(
         md,
         "\n| preset | tracks stable | first detection to stable, median s | max s |\n|---|---|---|---|\n{stable_lines}"
     )?;
+
+    // Picking points behind leaves.
+    writeln!(
+        md,
+        "\n## Picking points behind leaves\n\n\
+         The same scenes with a leaf 40 mm in front of each junction covering 0, 15, 40 or 70 % of its \
+         patch from one side (two junctions per level, no whole-patch outliers). Stable smoothed \
+         points inside the jaws' capture box (|x| < {}, |y| < {}, |z| < {} mm, camera frame). \
+         `center median` is the paper's depth at the box center (the default preset before it \
+         looked past the leaf).\n\n\
+         | preset | junction depth | level | stable points | inside the capture box % | median error mm | mean confidence |\n\
+         |---|---|---|---|---|---|---|",
+        CAPTURE_BOX_MM[0], CAPTURE_BOX_MM[1], CAPTURE_BOX_MM[2]
+    )?;
+    for (p, depth) in [
+        (TrackingPreset::Paper, JunctionDepth::CenterMedian),
+        (TrackingPreset::Default, JunctionDepth::CenterMedian),
+        (TrackingPreset::Default, JunctionDepth::BehindOccluder),
+    ] {
+        progress(&format!("behind leaves: {p}, {depth:?}"));
+        let cfg = TrackingConfig {
+            junction_depth: depth,
+            ..TrackingConfig::preset(p)
+        };
+        let rows = evaluate_occlusion(&cfg, seeds, frames)?;
+        let name = match depth {
+            JunctionDepth::CenterMedian => "center median",
+            JunctionDepth::BehindOccluder => "behind occluder",
+        };
+        for (level, (n, ok, median, conf)) in OCCLUSION_LEVELS.iter().zip(rows) {
+            writeln!(
+                md,
+                "| {p} | {name} | {level} | {n} | {} | {median:.1} | {conf:.2} |",
+                pct(ok as f64 / n.max(1) as f64)
+            )?;
+        }
+    }
     Ok((md, files))
 }
 
@@ -664,6 +755,7 @@ mod tests {
             "Table 4",
             "Tables 5 and 6",
             "The 3D stage",
+            "Picking points behind leaves",
             "| 0.9 | 400 | 41 |",
         ] {
             assert!(md.contains(t), "{t}");
@@ -672,6 +764,37 @@ mod tests {
         assert!(files
             .iter()
             .any(|(p, _)| p == "mot/crossing-0/default-fusion.txt"));
+    }
+}
+
+#[cfg(test)]
+mod occlusion_tests {
+    use super::*;
+
+    /// The default preset's junction depth keeps heavily covered junctions inside the jaws
+    /// where the center median reads the leaf.
+    #[test]
+    fn looking_past_the_leaf_keeps_covered_junctions_in_reach() {
+        let run = |depth| {
+            let cfg = TrackingConfig {
+                junction_depth: depth,
+                ..TrackingConfig::preset(TrackingPreset::Default)
+            };
+            evaluate_occlusion(&cfg, 1, 90).expect("runs")
+        };
+        let old = run(JunctionDepth::CenterMedian);
+        let new = run(JunctionDepth::BehindOccluder);
+        let share = |r: &OcclusionRow| r.1 as f64 / r.0.max(1) as f64;
+        assert!(share(&old[3]) < 0.2, "center median, heavy: {old:?}");
+        assert!(share(&new[3]) > 0.8, "behind occluder, heavy: {new:?}");
+        for l in 0..3 {
+            assert!(
+                share(&new[l]) >= share(&old[l]) - 0.02,
+                "level {l}: {old:?} vs {new:?}"
+            );
+        }
+        // Confidence falls with the share of the fruit that shows.
+        assert!(new[0].3 > new[3].3 + 0.2, "{new:?}");
     }
 }
 
@@ -713,6 +836,20 @@ mod crossing_tests {
                     other.idf1
                 );
             }
+            // The plain IoU tracker of tools/eval/reference_tracker.py (gate 0.3, coasting 5
+            // frames), the baseline of the real-sequence evaluation in docs/tracking.md.
+            let plain = TrackingConfig {
+                iou_gate: 0.3,
+                max_frames_missing: 5,
+                ..preset_cfg(TrackingPreset::Paper, true)
+            };
+            let plain = run_scored(&seqs, &plain).expect("runs").0;
+            assert!(
+                default.idf1 >= plain.idf1 - 0.005,
+                "{name}: default {:.3} < plain IoU {:.3}",
+                default.idf1,
+                plain.idf1
+            );
         }
     }
 }
