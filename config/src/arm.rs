@@ -1,5 +1,6 @@
 use crate::Validator;
 use serde::{Deserialize, Serialize};
+use std::path::PathBuf;
 
 /// The Fairino FR5 and the pick cycle geometry (paper 2.6, Figure 14-15).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -44,6 +45,11 @@ pub struct ArmConfig {
     /// At start, hwio waits this long for the controller's state stream and the board's
     /// device to appear (the simulator builds its world first) before it gives up.
     pub connect_timeout_ms: u64,
+    /// hwio's pick journal (docs/hwio.md): every pick's phases and end, fsynced, so that a
+    /// pick's outcome survives any restart. Unset: `pick-journal.jsonl` beside
+    /// `planning.harvest_log_path` (one directory holds all the robot's records, and a test's
+    /// own log directory gets its own journal). Read through [`crate::Config::pick_journal_path`].
+    pub pick_journal_path: Option<PathBuf>,
 }
 
 impl Default for ArmConfig {
@@ -72,6 +78,7 @@ impl Default for ArmConfig {
             state_publish_hz: 50.0,
             link_loss_ms: 3000,
             connect_timeout_ms: 30_000,
+            pick_journal_path: None,
         }
     }
 }
@@ -138,6 +145,13 @@ impl ArmConfig {
         v.range_f64("arm.state_publish_hz", self.state_publish_hz, 1.0, 500.0);
         v.range_u64("arm.link_loss_ms", self.link_loss_ms, 100, 600_000);
         v.range_u64("arm.connect_timeout_ms", self.connect_timeout_ms, 100, 600_000);
+        if self
+            .pick_journal_path
+            .as_ref()
+            .is_some_and(|p| p.as_os_str().is_empty())
+        {
+            v.fail("arm.pick_journal_path", "must name a file");
+        }
     }
 }
 

@@ -93,6 +93,15 @@ pub fn validate_namespace(ns: &str) -> Result<(), String> {
 }
 
 impl Config {
+    /// hwio's pick journal: `arm.pick_journal_path`, or `pick-journal.jsonl` beside the
+    /// harvest log.
+    pub fn pick_journal_path(&self) -> PathBuf {
+        match &self.arm.pick_journal_path {
+            Some(p) => p.clone(),
+            None => self.planning.harvest_log_path.with_file_name("pick-journal.jsonl"),
+        }
+    }
+
     /// Checks every range; collects all problems so that one run of `pepper config check`
     /// shows them all.
     pub fn validate(&self) -> Result<(), Vec<FieldError>> {

@@ -381,12 +381,15 @@ pub enum PickOutcome {
     Aborted = 2,
     /// Refused before any motion (workspace, IK, controller fault).
     Refused = 3,
+    /// Nobody knows how the pick ended (planning's verdict when neither a result nor hwio's
+    /// pick journal tells): the fruit may be gone. hwio never sends it.
+    Unknown = 4,
 }
 
 impl PickOutcome {
     pub fn from_u32(v: u32) -> Option<Self> {
         use PickOutcome::*;
-        [Success, Failed, Aborted, Refused]
+        [Success, Failed, Aborted, Refused, Unknown]
             .into_iter()
             .find(|p| *p as u32 == v)
     }
@@ -427,7 +430,8 @@ impl PickResult {
         if self.format_version != FORMAT_VERSION {
             return Err(RejectReason::WrongFormatVersion);
         }
-        if PickOutcome::from_u32(self.outcome).is_none() {
+        // hwio knows how its picks end: "unknown" is planning's word, never an answer.
+        if PickOutcome::from_u32(self.outcome).is_none_or(|o| o == PickOutcome::Unknown) {
             return Err(RejectReason::UnknownEnumValue);
         }
         Ok(())
@@ -882,6 +886,8 @@ mod tests {
         res.format_version = FORMAT_VERSION;
         res.outcome = 9;
         assert_eq!(res.validate(), Err(RejectReason::UnknownEnumValue));
+        res.outcome = PickOutcome::Unknown as u32;
+        assert_eq!(res.validate(), Err(RejectReason::UnknownEnumValue), "never an answer");
         res.outcome = PickOutcome::Aborted as u32;
         assert_eq!(res.validate(), Ok(()));
     }

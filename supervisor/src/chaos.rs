@@ -452,6 +452,8 @@ impl LogSnapshot {
         for (id, (outcome, request)) in &self.committed {
             match now.get(id) {
                 Some((Some(o), r)) if o == outcome && r == request => {}
+                // `unknown` is replaced once hwio's journal has the end (docs/planning.md).
+                Some((Some(_), r)) if outcome == "unknown" && r == request => {}
                 _ => {
                     log::error!("harvest log: committed attempt {id} ({outcome}) vanished or changed");
                     self.lost += 1;
@@ -461,7 +463,10 @@ impl LogSnapshot {
         self.committed.retain(|id, _| now.contains_key(id));
         for a in attempts {
             if let Some(o) = a.outcome {
-                self.committed.entry(a.attempt_id).or_insert((o, a.request_id));
+                let e = self.committed.entry(a.attempt_id).or_insert((o.clone(), a.request_id));
+                if e.0 == "unknown" {
+                    e.0 = o;
+                }
             }
         }
     }

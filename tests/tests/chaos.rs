@@ -185,5 +185,18 @@ fn chaos_during_a_real_harvest_loses_nothing_and_the_field_is_finished() {
     harvested.sort_unstable();
     harvested.dedup();
     assert_eq!(harvested.len(), n, "a fruit was harvested twice");
+    // Issue 17: nothing lost from the count. Every fruit off the plant is a success in the log
+    // (a pick interrupted with its fruit in the jaws is finished by hwio's recovery and settled
+    // from its journal), and every success is a fruit off the plant.
+    let log = pepper_planning::harvest_log::HarvestLog::open_read_only(&dir.join("harvest.sqlite"))
+        .expect("harvest log");
+    let mut successes = 0;
+    for run in log.runs().expect("runs") {
+        for a in log.attempts(run.run_id).expect("attempts") {
+            successes += usize::from(a.outcome.as_deref() == Some("success"));
+            assert!(a.outcome.is_some(), "an attempt left open after the clean stop: {a:?}");
+        }
+    }
+    assert_eq!(n, successes, "fruit taken off the plant (the field's events) == successes in the log");
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -435,9 +435,19 @@ fn a_safety_stop_mid_pick_stops_the_arm_at_once_and_resume_goes_home() {
         }
         let stops_before = stop_motions(&h.rig.fr5);
         let issued = h.safety(SafetyCommandKind::SafeStop);
-        let r = h.wait_result(id, &pending);
-        assert_outcome(&r, PickOutcome::Aborted);
-        assert!(r.reason_text().contains("safety stop"), "{}", r.reason_text());
+        if during_close {
+            // The cut may be done and the fruit in the jaws: the pick stays open (journaled)
+            // and is answered by the recovery after Resume, not called aborted.
+            std::thread::sleep(Duration::from_millis(500));
+            assert!(
+                h.client.receive(&pending).expect("receive").is_none(),
+                "a pick stopped during the close is not answered before the recovery"
+            );
+        } else {
+            let r = h.wait_result(id, &pending);
+            assert_outcome(&r, PickOutcome::Aborted);
+            assert!(r.reason_text().contains("safety stop"), "{}", r.reason_text());
+        }
         // The controller recorded StopMotion; time it from the command.
         let started = h.rig.fr5.started_at();
         let stop = h
@@ -500,6 +510,16 @@ fn a_safety_stop_mid_pick_stops_the_arm_at_once_and_resume_goes_home() {
             .collect();
         assert_eq!(speeds, [15], "home at arm.recovery_speed_percent");
         assert!(after.iter().any(|c| c.method == "MoveJ"));
+        if during_close {
+            // The recovery finished the cut, deposited the fruit and answered the pick.
+            let r = h.wait_result(id, &pending);
+            assert_outcome(&r, PickOutcome::Success);
+            assert!(r.reason_text().contains("recovered after"), "{}", r.reason_text());
+            assert!(
+                h.board_actuations().contains(&BoardCommand::Release),
+                "released over the basket"
+            );
+        }
     }
     let mut sorted = latencies_ms.clone();
     sorted.sort_by(f64::total_cmp);

@@ -6,6 +6,7 @@
 //! Needs `cargo build -p pepper-planning -p pepper-hwio -p pepper-supervisor --bins` first.
 
 use nix::sys::signal::Signal;
+use pepper_hwio::journal::JournalView;
 use pepper_planning::harvest_log::HarvestLog;
 use pepper_planning::pose;
 use pepper_shared_types::ipc::{create_named_node, MessagePublisher};
@@ -179,37 +180,142 @@ fn planning_and_hwio_pick_every_fruit_depth_first_on_the_emulators() {
     setup.finish();
 }
 
-#[test]
-fn a_sigkilled_hwio_ends_the_pick_in_flight_as_aborted_without_waiting_for_the_timeout() {
-    let setup = Setup::start("planhwiokill");
-    let mut hwio = setup.spawn("pepper-hwio", "ready for picks");
-    let mut planning = setup.spawn("pepper-planning", "new run 1");
-    let line = planning.wait_for("a pick request", GENEROUS, |l| l.contains("pick request"));
-    hwio.signal(Signal::SIGKILL);
-    let killed = Instant::now();
-    hwio.wait_exit(GENEROUS);
-    // "[INFO ] pick request 0x...: track ..."
-    let id = text_between(&line, "pick request ", ':')
-        .expect("request id")
-        .to_string();
-    // The result timeout is 600 s in this config: the client sees the dead server by itself
-    // (iceoryx2 checks the peer's liveness), about 0.3 s after the SIGKILL here.
-    planning.wait_for("the lost pick", GENEROUS, |l| {
-        l.contains(&format!("pick {id} ")) && l.contains("aborted (hwio pick server went away")
-    });
-    eprintln!("pick ended {:?} after the SIGKILL", killed.elapsed());
-    assert!(
-        killed.elapsed() < Duration::from_secs(60),
-        "took {:?}",
-        killed.elapsed()
-    );
-    planning.wait_for_text("the missing server", "no hwio pick server");
+/// Waits until hwio's pick journal shows the first pick with a fruit in the jaws; returns its
+/// request id.
+fn wait_for_a_held_fruit(journal: &std::path::Path) -> u64 {
+    pepper_test_fixture::wait_for_some("a fruit held in the jaws (hwio's pick journal)", 5, || {
+        let view = JournalView::read(journal).ok()?;
+        view.open_picks()
+            .into_iter()
+            .find(|p| p.holding)
+            .map(|p| p.request_id)
+    })
+}
+
+/// The run ends complete in the log (or the deadline passes).
+fn wait_complete(db: &std::path::Path) -> bool {
+    let deadline = Instant::now() + GENEROUS * 2;
+    loop {
+        let done = HarvestLog::open_read_only(db)
+            .and_then(|l| l.latest_run())
+            .is_ok_and(|r| r.end_reason.as_deref() == Some("complete"));
+        if done || Instant::now() > deadline {
+            return done;
+        }
+        std::thread::sleep(Duration::from_millis(200));
+    }
+}
+
+/// Every fruit off the plant once, and the log's successes are exactly those fruit.
+fn assert_count_matches_the_field(setup: &Setup) -> Vec<pepper_planning::harvest_log::AttemptRecord> {
     let log = HarvestLog::open_read_only(&setup.db).expect("log");
     let attempts = log
         .attempts(log.latest_run().expect("run").run_id)
         .expect("attempts");
-    assert_eq!(attempts.len(), 1);
-    assert_eq!(attempts[0].outcome.as_deref(), Some("aborted"));
+    let mut picked: Vec<u64> = attempts
+        .iter()
+        .filter(|a| a.outcome.as_deref() == Some("success"))
+        .map(|a| a.track_id & 0xffff_ffff)
+        .collect();
+    picked.sort_unstable();
+    let physics = setup.rig.physics.lock().expect("physics");
+    let mut off_the_plant: Vec<u64> = physics
+        .field()
+        .junctions()
+        .iter()
+        .filter(|j| j.harvested)
+        .map(|j| j.fruit_id)
+        .collect();
+    off_the_plant.sort_unstable();
+    assert_eq!(picked, off_the_plant, "log successes == fruit taken off the plant: {attempts:?}");
+    assert_eq!(picked, vec![1, 2, 3], "every fruit, each once: {attempts:?}");
+    assert!(
+        attempts.iter().all(|a| a.outcome.is_some()),
+        "no attempt left open: {attempts:?}"
+    );
+    attempts
+}
+
+/// Issue 17: planning SIGKILLed after hwio cut and gripped a fruit and before it committed the
+/// result. hwio finishes the pick on its own (it needs nothing from planning), journals the
+/// success, and the next planning process settles the open attempt from the journal as that
+/// success before it picks anything else.
+#[test]
+fn a_planning_killed_before_it_commits_finds_the_success_in_hwios_journal() {
+    let setup = Setup::start("planhwioplankill");
+    let journal = pepper_config::load(&setup.config)
+        .expect("config")
+        .pick_journal_path();
+    let mut hwio = setup.spawn("pepper-hwio", "ready for picks");
+    let mut planning = setup.spawn("pepper-planning", "new run 1");
+    let id = wait_for_a_held_fruit(&journal);
+    planning.signal(Signal::SIGKILL);
+    planning.wait_exit(GENEROUS);
+    // hwio goes on: the fruit is deposited and the success journaled with nobody waiting.
+    let end = pepper_test_fixture::wait_for_some("hwio's end of the pick", 20, || {
+        JournalView::read(&journal)
+            .ok()?
+            .get(id)
+            .and_then(|p| p.finished.clone())
+    });
+    assert_eq!(end.outcome, PickOutcome::Success, "{end:?}");
+    {
+        let log = HarvestLog::open_read_only(&setup.db).expect("log");
+        let attempts = log.attempts(1).expect("attempts");
+        let open = attempts.iter().find(|a| a.request_id == id).expect("logged before sent");
+        assert_eq!(open.outcome, None, "planning died before the commit");
+    }
+    let mut planning = setup.spawn("pepper-planning", "resumed run 1");
+    planning.wait_for("the settled pick", GENEROUS, |l| {
+        l.contains(&format!("pick {id:#x} ")) && l.contains("success (in the basket)")
+    });
+    assert!(wait_complete(&setup.db), "the run did not complete");
+    let attempts = assert_count_matches_the_field(&setup);
+    assert_eq!(attempts.len(), 3, "no second attempt at the fruit in the jaws: {attempts:?}");
+    let settled = attempts.iter().find(|a| a.request_id == id).expect("attempt");
+    assert!(
+        settled.phase_ms.iter().all(|p| p.is_some_and(|ms| ms > 0.0)),
+        "the phase times came from the journal: {settled:?}"
+    );
     assert!(planning.stop_with(Signal::SIGTERM).success());
+    assert!(hwio.stop_with(Signal::SIGTERM).success());
+    setup.finish();
+}
+
+/// hwio SIGKILLed with a fruit in the jaws: planning waits for the pick's end instead of calling
+/// it aborted, the next hwio finds the open pick in its journal, deposits the fruit at the
+/// recovery speed, goes home and journals the success, and planning settles it from there.
+#[test]
+fn a_sigkilled_hwio_with_a_fruit_in_the_jaws_is_finished_by_the_next_hwio() {
+    let setup = Setup::start("planhwiokill");
+    let journal = pepper_config::load(&setup.config)
+        .expect("config")
+        .pick_journal_path();
+    let mut hwio = setup.spawn("pepper-hwio", "ready for picks");
+    let mut planning = setup.spawn("pepper-planning", "new run 1");
+    let id = wait_for_a_held_fruit(&journal);
+    hwio.signal(Signal::SIGKILL);
+    hwio.wait_exit(GENEROUS);
+    let view = JournalView::read(&journal).expect("journal");
+    assert!(
+        view.get(id).is_some_and(|p| p.finished.is_none()),
+        "the pick was open at the kill"
+    );
+    // The client sees the dead server by itself and waits on the journal: no "aborted".
+    planning.wait_for("the wait on the journal", GENEROUS, |l| {
+        l.contains(&format!("pick {id:#x}")) && l.contains("read from hwio's pick journal")
+    });
+    let mut hwio = Spawned::stage("pepper-hwio", &setup.config);
+    hwio.wait_for_text("the take-over", "on start:");
+    hwio.wait_for_text("the deposit", "a fruit is in the jaws: depositing it");
+    planning.wait_for("the settled pick", GENEROUS, |l| {
+        l.contains(&format!("pick {id:#x} ")) && l.contains("success (in the basket (recovered after")
+    });
+    assert!(wait_complete(&setup.db), "the run did not complete");
+    let attempts = assert_count_matches_the_field(&setup);
+    assert_eq!(attempts.len(), 3, "{attempts:?}");
+    assert!(!planning.saw("aborted"), "nothing was called aborted");
+    assert!(planning.stop_with(Signal::SIGTERM).success());
+    assert!(hwio.stop_with(Signal::SIGTERM).success());
     setup.finish();
 }

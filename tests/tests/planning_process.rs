@@ -4,7 +4,8 @@
 //! Needs `cargo build -p pepper-planning -p pepper-supervisor --bins` first.
 
 use nix::sys::signal::Signal;
-use pepper_planning::harvest_log::{HarvestLog, INTERRUPTED_BY_RESTART};
+use pepper_hwio::journal::PickJournal;
+use pepper_planning::harvest_log::HarvestLog;
 use pepper_planning::pose;
 use pepper_shared_types::ipc::{create_named_node, MessagePublisher, RequestServer};
 use pepper_shared_types::time::monotonic_ns;
@@ -205,6 +206,9 @@ fn attempts(db: &Path) -> Vec<(u64, Option<String>, Option<String>)> {
         .collect()
 }
 
+/// The end the test's hwio journals for the pick planning never heard back about.
+const CAME_HOME_EMPTY: &str = "stopped; the arm came home with the fruit on the plant";
+
 #[test]
 fn picks_depth_first_one_at_a_time_and_survives_sigkill() {
     let ns = unique_namespace("planproc");
@@ -234,6 +238,7 @@ fn picks_depth_first_one_at_a_time_and_survives_sigkill() {
     let mut requested: Vec<char> = Vec::new();
     let mut sent: Vec<PickRequest> = Vec::new();
     let mut killed_request = None;
+    let mut journal: Option<PickJournal> = None;
     let deadline = Instant::now() + GENEROUS * 2;
     let mut completed = false;
     while Instant::now() < deadline && !completed {
@@ -246,6 +251,13 @@ fn picks_depth_first_one_at_a_time_and_survives_sigkill() {
         };
         let req = *active.payload();
         req.validate().expect("a valid request");
+        // Like hwio, the test journals each pick it takes (planning created the directory).
+        let journal = journal.get_or_insert_with(|| {
+            PickJournal::open(&db.with_file_name("pick-journal.jsonl")).expect("journal")
+        });
+        journal
+            .accepted(req.request_id, req.track_id, req.target_base_mm)
+            .expect("journal");
         // Each earlier outcome is committed before this request was chosen; this one is logged.
         let log = attempts(&db);
         for earlier in &sent {
@@ -292,6 +304,9 @@ fn picks_depth_first_one_at_a_time_and_survives_sigkill() {
                     }
                     w.in_motion = false;
                 }
+                journal
+                    .finished(req.request_id, outcome, why, [1_000_000; PICK_PHASES_TIMED])
+                    .expect("journal");
                 server
                     .respond(&active, &result(&req, outcome, why))
                     .expect("respond");
@@ -309,6 +324,10 @@ fn picks_depth_first_one_at_a_time_and_survives_sigkill() {
                     w.in_motion = false;
                     w.epoch += 1;
                 }
+                // hwio's end of the pick, which planning never heard.
+                journal
+                    .finished(req.request_id, PickOutcome::Aborted, CAME_HOME_EMPTY, [0; PICK_PHASES_TIMED])
+                    .expect("journal");
                 let line;
                 (planning, line) = spawn_planning(&config);
                 assert!(line.contains("resumed run 1"), "{line}");
@@ -330,7 +349,7 @@ fn picks_depth_first_one_at_a_time_and_survives_sigkill() {
         .iter()
         .find(|a| a.0 == killed.request_id)
         .expect("the killed pick");
-    assert_eq!(row.2.as_deref(), Some(INTERRUPTED_BY_RESTART));
+    assert_eq!(row.2.as_deref(), Some(CAME_HOME_EMPTY), "settled from the journal");
     assert_eq!(
         std::fs::metadata(&db).expect("db").permissions().mode() & 0o777,
         0o600,

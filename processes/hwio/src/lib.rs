@@ -3,8 +3,10 @@
 pub mod cli;
 pub mod effector;
 pub mod fr5;
+pub mod journal;
 pub mod http;
 pub mod pick;
+pub mod recovery;
 pub mod rpc;
 pub mod service;
 pub mod state_stream;

@@ -39,7 +39,14 @@ fn run(config: &pepper_config::Config) -> anyhow::Result<()> {
     let period = Duration::from_millis(config.supervisor.heartbeat_period_ms);
     let mut runtime = StageRuntime::new(&node, ns, StageId::Hwio, period)?;
     let state_period = Duration::from_secs_f64(1.0 / config.arm.state_publish_hz);
-    let mut hw = Hwio::start(HwioSettings::from_config(config))?;
+    let mut settings = HwioSettings::from_config(config);
+    // Restarted by the supervisor: it holds a SafeStop and resumes the graph itself.
+    settings.recover_at_start = std::env::var(pepper_shared_types::stage::RESTARTS_ENV)
+        .ok()
+        .and_then(|v| v.parse::<u32>().ok())
+        .unwrap_or(0)
+        == 0;
+    let mut hw = Hwio::start(settings)?;
     // The request being worked on: answered when the worker reports it.
     let mut in_flight = None;
     let mut next_state = Instant::now();
@@ -102,8 +109,11 @@ fn run(config: &pepper_config::Config) -> anyhow::Result<()> {
                 Event::PickDone { request, report } => {
                     let msg = report.to_result(request.request_id, request.track_id);
                     outcome_counts[(report.outcome as usize).min(3)] += 1;
+                    // A pick finished by the recovery of an earlier hwio has nobody waiting
+                    // here (planning reads its end from the journal): it must not answer
+                    // the request in flight.
                     match in_flight.take() {
-                        Some((active, started)) => {
+                        Some((active, started)) if active.payload().request_id == request.request_id => {
                             runtime.record_latency_ns(
                                 u64::try_from(started.elapsed().as_nanos()).unwrap_or(u64::MAX),
                             );
@@ -112,9 +122,19 @@ fn run(config: &pepper_config::Config) -> anyhow::Result<()> {
                             }
                             runtime.count_out();
                         }
-                        None => log::warn!("pick {} finished with nobody waiting", request.request_id),
+                        other => {
+                            in_flight = other;
+                            log::info!(
+                                "pick {} finished with nobody waiting (its end is in the pick journal)",
+                                request.request_id
+                            )
+                        }
                     }
                 }
+                Event::PickHeld { request_id, why } => log::warn!(
+                    "pick {request_id} stays open ({why}): it is answered once the recovery after \
+                     Resume has deposited its fruit"
+                ),
                 Event::Stopped(Ok(())) => log::info!("safe state: arm stopped, end-effector stopped"),
                 Event::Stopped(Err(e)) => log::error!("{e}"),
                 Event::Resumed => log::info!("back at the initial pose; accepting picks"),

@@ -12,7 +12,7 @@
 //! Before any motion the target and every waypoint are checked against the workspace box and
 //! the controller's IK: a pick that fails is refused with a reason, and the arm does not move.
 
-use crate::effector::{CloseReport, EffectorError, EffectorLink};
+use crate::effector::{CloseReport, EffectorError, EffectorLink, EffectorStatus};
 use crate::fr5::{Fr5, Fr5Error, IkKind, Joints6, MotionEnd, MoveJ, MoveL, Pose6, RobotMode};
 use nalgebra::{Isometry3, Rotation3, Translation3, UnitQuaternion, Vector3};
 use pepper_shared_types::{PickOutcome, PickPhase, PICK_PHASES_TIMED};
@@ -40,6 +40,17 @@ pub trait GripperPort {
     fn close(&mut self, abort: &AtomicBool) -> Result<CloseReport, EffectorError>;
     fn release(&mut self, abort: &AtomicBool) -> Result<f64, EffectorError>;
     fn stop(&mut self) -> Result<f64, EffectorError>;
+    /// Width, state (e.g. `HOLDING`) and fault of the board.
+    fn status(&mut self) -> Result<EffectorStatus, EffectorError>;
+}
+
+/// What the cycle tells its observer as it goes (hwio journals each before going on).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum CycleStep {
+    /// A phase begins.
+    Phase(PickPhase),
+    /// The jaws now hold a fruit (a close that gripped) or let it go (a release).
+    Jaws { holding: bool },
 }
 
 impl ArmPort for Fr5 {
@@ -84,6 +95,9 @@ impl<T: Read + Write> GripperPort for EffectorLink<T> {
     }
     fn stop(&mut self) -> Result<f64, EffectorError> {
         EffectorLink::stop(self)
+    }
+    fn status(&mut self) -> Result<EffectorStatus, EffectorError> {
+        EffectorLink::status(self)
     }
 }
 
@@ -193,8 +207,7 @@ impl PickGeometry {
         let o = self.approach_offset_mm;
         let p = t * nalgebra::Point3::new(o[0], o[1], o[2]);
         let approach = [p.x, p.y, p.z, rx, ry, rz];
-        let c = self.basket_center_mm;
-        let unload = [c[0], c[1], c[2] + self.unload_height_mm, rx, ry, rz];
+        let unload = self.unload_pose();
         let plan = PickPlan {
             target_mm,
             approach,
@@ -206,6 +219,13 @@ impl PickGeometry {
             self.check(which, &w)?;
         }
         Ok(plan)
+    }
+
+    /// The unload point: above the basket centre, at the picking orientation.
+    pub fn unload_pose(&self) -> Pose6 {
+        let [rx, ry, rz] = self.orientation_deg;
+        let c = self.basket_center_mm;
+        [c[0], c[1], c[2] + self.unload_height_mm, rx, ry, rz]
     }
 
     /// The approach axis (tool +Z) in the base frame.
@@ -249,6 +269,10 @@ pub struct PickReport {
     pub phase_duration: [Duration; PICK_PHASES_TIMED],
     pub phases: Vec<PickPhase>,
     pub plan: Option<PickPlan>,
+    /// A close gripped a fruit during this pick.
+    pub gripped: bool,
+    /// The gripped fruit was released (at the unload point).
+    pub released: bool,
 }
 
 impl PickReport {
@@ -259,7 +283,20 @@ impl PickReport {
             phase_duration: [Duration::ZERO; PICK_PHASES_TIMED],
             phases: Vec::new(),
             plan: None,
+            gripped: false,
+            released: false,
         }
+    }
+
+    /// The last phase that began (the safe stop aside).
+    pub fn last_phase(&self) -> Option<PickPhase> {
+        self.phases.iter().rev().copied().find(|p| *p != PickPhase::SafeStop)
+    }
+
+    /// Whether the jaws may hold this pick's fruit: it was gripped and not released, or the
+    /// cycle stopped during the close (the cut may be half done).
+    pub fn may_hold_fruit(&self) -> bool {
+        (self.gripped && !self.released) || self.last_phase() == Some(PickPhase::CutAndGrip)
     }
 
     /// A pick refused before any motion.
@@ -308,7 +345,8 @@ pub struct PickCycle {
     pub settings: PickSettings,
 }
 
-fn dist(a: &Pose6, b: &Pose6) -> f64 {
+/// Distance between the positions of two poses, mm.
+pub fn dist(a: &Pose6, b: &Pose6) -> f64 {
     ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
 }
 
@@ -348,6 +386,23 @@ impl PickCycle {
         abort: &AtomicBool,
         on_phase: &mut dyn FnMut(PickPhase),
     ) -> PickReport {
+        self.run_observed(arm, gripper, target_mm, abort, &mut |step| {
+            if let CycleStep::Phase(p) = step {
+                on_phase(p)
+            }
+        })
+    }
+
+    /// One pick; `on_step` hears every phase change and every change of what the jaws hold,
+    /// before the cycle goes on.
+    pub fn run_observed(
+        &self,
+        arm: &mut dyn ArmPort,
+        gripper: &mut dyn GripperPort,
+        target_mm: [f64; 3],
+        abort: &AtomicBool,
+        on_step: &mut dyn FnMut(CycleStep),
+    ) -> PickReport {
         let mut rep = PickReport::new();
         let (plan, sol) = match self.check(arm, target_mm) {
             Ok(x) => x,
@@ -361,7 +416,7 @@ impl PickCycle {
             rep.reason = format!("arm not ready: {e}");
             return rep;
         }
-        match self.sequence(arm, gripper, &plan, &sol, abort, on_phase, &mut rep) {
+        match self.sequence(arm, gripper, &plan, &sol, abort, on_step, &mut rep) {
             Ok(gripped) => {
                 rep.outcome = if gripped {
                     PickOutcome::Success
@@ -379,7 +434,7 @@ impl PickCycle {
             Err(Stop::Aborted(why)) => {
                 // Stop the arm and the jaws (keeping any grip) before reporting.
                 let _ = safe_stop(arm, gripper);
-                on_phase(PickPhase::SafeStop);
+                on_step(CycleStep::Phase(PickPhase::SafeStop));
                 rep.phases.push(PickPhase::SafeStop);
                 rep.outcome = PickOutcome::Aborted;
                 rep.reason = why;
@@ -396,12 +451,15 @@ impl PickCycle {
         plan: &PickPlan,
         sol: &[Joints6; 4],
         abort: &AtomicBool,
-        on_phase: &mut dyn FnMut(PickPhase),
+        on_step: &mut dyn FnMut(CycleStep),
         rep: &mut PickReport,
     ) -> Result<bool, Stop> {
         let scale = self.settings.time_scale;
-        let mut timed = |rep: &mut PickReport, phase: PickPhase, f: &mut dyn FnMut() -> Result<(), Stop>| {
-            on_phase(phase);
+        let timed = |rep: &mut PickReport,
+                         phase: PickPhase,
+                         on_step: &mut dyn FnMut(CycleStep),
+                         f: &mut dyn FnMut() -> Result<(), Stop>| {
+            on_step(CycleStep::Phase(phase));
             rep.phases.push(phase);
             let t0 = Instant::now();
             let r = f();
@@ -447,40 +505,46 @@ impl PickCycle {
             other => Stop::Aborted(format!("end-effector: {other}")),
         };
 
-        timed(rep, PickPhase::MoveToApproach, &mut || {
+        timed(rep, PickPhase::MoveToApproach, on_step, &mut || {
             go(arm, false, &sol[0], &plan.approach, "to P")
         })?;
         // "Arm in position": open.
-        timed(rep, PickPhase::Opening, &mut || {
+        timed(rep, PickPhase::Opening, on_step, &mut || {
             gripper
                 .open(self.settings.open_width_mm, abort)
                 .map(|_| ())
                 .map_err(eff)
         })?;
-        timed(rep, PickPhase::Advance, &mut || {
+        timed(rep, PickPhase::Advance, on_step, &mut || {
             go(arm, true, &sol[1], &plan.grip, "advance")
         })?;
         // "Arm arrived": close = cut and grip.
         let mut gripped = false;
-        timed(rep, PickPhase::CutAndGrip, &mut || {
+        timed(rep, PickPhase::CutAndGrip, on_step, &mut || {
             gripped = gripper.close(abort).map_err(eff)?.gripped;
             Ok(())
         })?;
-        timed(rep, PickPhase::Retreat, &mut || {
+        if gripped {
+            rep.gripped = true;
+            on_step(CycleStep::Jaws { holding: true });
+        }
+        timed(rep, PickPhase::Retreat, on_step, &mut || {
             go(arm, true, &sol[0], &plan.approach, "retreat")
         })?;
         if gripped {
-            timed(rep, PickPhase::MoveToUnload, &mut || {
+            timed(rep, PickPhase::MoveToUnload, on_step, &mut || {
                 go(arm, false, &sol[2], &plan.unload, "to unload")
             })?;
-            timed(rep, PickPhase::Release, &mut || {
+            timed(rep, PickPhase::Release, on_step, &mut || {
                 gripper.release(abort).map(|_| ()).map_err(eff)
             })?;
+            rep.released = true;
+            on_step(CycleStep::Jaws { holding: false });
         }
-        timed(rep, PickPhase::ReturnHome, &mut || {
+        timed(rep, PickPhase::ReturnHome, on_step, &mut || {
             go(arm, false, &sol[3], &plan.home, "home")
         })?;
-        on_phase(PickPhase::Idle);
+        on_step(CycleStep::Phase(PickPhase::Idle));
         Ok(gripped)
     }
 }
@@ -603,6 +667,9 @@ mod tests {
         }
         fn stop(&mut self) -> Result<f64, EffectorError> {
             Ok(0.0)
+        }
+        fn status(&mut self) -> Result<EffectorStatus, EffectorError> {
+            panic!("must not be asked")
         }
     }
 

@@ -13,16 +13,21 @@
 //! worker tries the safe state and reports [`Event::Fatal`]; the process exits non-zero and
 //! the supervisor restarts it.
 
-use crate::effector::{CloseReport, EffectorError, EffectorLink, LinkTimeouts};
+use crate::effector::{BoardState, CloseReport, EffectorError, EffectorLink, EffectorStatus, LinkTimeouts};
 use crate::fr5::{Fr5, Fr5Error, Fr5Settings, Joints6, MotionEnd, Pose6};
-use crate::pick::{safe_stop, ArmPort, GripperPort, PickCycle, PickGeometry, PickReport, PickSettings};
+use crate::journal::{JournalView, PickJournal};
+use crate::pick::{
+    safe_stop, ArmPort, CycleStep, GripperPort, PickCycle, PickGeometry, PickReport, PickSettings,
+};
+use crate::recovery::{Interrupted, RecoverySettings};
 use crate::state_stream::StateStreamView;
 use nalgebra::{Rotation3, Translation3, UnitQuaternion};
 use pepper_shared_types::{
     ArmState, PickOutcome, PickPhase, PickRequest, PickResult, Transform4, ARM_FLAG_CONNECTED,
     ARM_FLAG_EFFECTOR_OK, ARM_FLAG_FAULTED, ARM_FLAG_MOVING, ARM_FLAG_PICK_IN_PROGRESS,
-    ARM_FLAG_STREAM_FRESH, FORMAT_VERSION,
+    ARM_FLAG_STREAM_FRESH, FORMAT_VERSION, PICK_PHASES_TIMED,
 };
+use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, AtomicI32, AtomicU32, AtomicU64, Ordering};
 use std::sync::mpsc::{channel, Receiver, RecvTimeoutError, Sender};
 use std::sync::Arc;
@@ -44,6 +49,13 @@ pub struct HwioSettings {
     pub connect_timeout: Duration,
     /// Housekeeping (fault code, board heartbeat) while idle.
     pub idle_poll: Duration,
+    /// The pick journal (docs/hwio.md).
+    pub journal_path: PathBuf,
+    /// Farther than this from the initial pose at start: the arm is brought home.
+    pub home_tolerance_mm: f64,
+    /// On a first start (not a restart by the supervisor) hwio recovers what it finds (an open
+    /// pick, a fruit in the jaws, the arm away from home) at once instead of waiting for Resume.
+    pub recover_at_start: bool,
 }
 
 impl HwioSettings {
@@ -63,6 +75,9 @@ impl HwioSettings {
             link_loss: Duration::from_millis(c.arm.link_loss_ms),
             connect_timeout: Duration::from_millis(c.arm.connect_timeout_ms),
             idle_poll: Duration::from_millis(100),
+            journal_path: c.pick_journal_path(),
+            home_tolerance_mm: c.planning.home_tolerance_mm,
+            recover_at_start: true,
         }
     }
 }
@@ -85,6 +100,9 @@ pub enum Event {
         request: PickRequest,
         report: Box<PickReport>,
     },
+    /// A stop interrupted the pick with its fruit possibly in the jaws: it stays open and is
+    /// answered when the recovery after the next Resume has deposited the fruit.
+    PickHeld { request_id: u64, why: String },
     /// The safe stop was sent (arm StopMotion, board STOP).
     Stopped(Result<(), String>),
     /// Back at the initial pose after a resume.
@@ -139,7 +157,8 @@ pub struct Hwio {
     status: Arc<Status>,
     stream: StateStreamView,
     ready: bool,
-    busy: bool,
+    /// The request handed to the worker and not answered yet.
+    busy: Option<u64>,
     thread: Option<std::thread::JoinHandle<()>>,
 }
 
@@ -168,6 +187,16 @@ impl Hwio {
         let (abort2, generation2, status2) = (abort.clone(), stop_generation.clone(), status.clone());
         let body = move || {
             // The device may appear a little after us (the simulator links its pty at start).
+            let journal = match PickJournal::open(&s.journal_path) {
+                Ok(j) => j,
+                Err(e) => {
+                    let _ = events_tx.send(Event::Fatal(format!(
+                        "pick journal {}: {e}",
+                        s.journal_path.display()
+                    )));
+                    return;
+                }
+            };
             let link = match open_board(&s.effector, s.connect_timeout) {
                 Ok(l) => l,
                 Err(e) => {
@@ -183,6 +212,8 @@ impl Hwio {
                 settings: s,
                 arm,
                 link,
+                journal,
+                open: None,
                 jobs: jobs_rx,
                 events: events_tx,
                 abort: abort2,
@@ -206,7 +237,7 @@ impl Hwio {
             status,
             stream,
             ready: false,
-            busy: false,
+            busy: None,
             thread: Some(thread),
         })
     }
@@ -240,13 +271,14 @@ impl Hwio {
         if !self.ready {
             return Err(NotAccepted::NotReady);
         }
-        if self.busy {
-            return Err(NotAccepted::Busy);
-        }
+        // Stopped first: a pick held open by a stop (its fruit in the jaws) keeps `busy`.
         if self.is_safe_stopped() {
             return Err(NotAccepted::SafeStopped);
         }
-        self.busy = true;
+        if self.busy.is_some() {
+            return Err(NotAccepted::Busy);
+        }
+        self.busy = Some(request.request_id);
         self.send(Job::Pick(request));
         Ok(())
     }
@@ -264,7 +296,7 @@ impl Hwio {
         };
         match &ev {
             Event::Ready => self.ready = true,
-            Event::PickDone { .. } => self.busy = false,
+            Event::PickDone { request, .. } if self.busy == Some(request.request_id) => self.busy = None,
             _ => {}
         }
         Some(ev)
@@ -279,7 +311,12 @@ impl Hwio {
             st.error_main.load(Ordering::SeqCst),
             st.error_sub.load(Ordering::SeqCst),
         );
-        let request_id = st.pick_request_id.load(Ordering::SeqCst);
+        // From the moment it is handed over, before the worker takes it: whoever reads this
+        // arm state and then the journal finds every pick hwio will ever run for a request.
+        let request_id = match st.pick_request_id.load(Ordering::SeqCst) {
+            0 => self.busy.unwrap_or(0),
+            id => id,
+        };
         let mut flags = 0;
         for (on, f) in [
             (st.moving.load(Ordering::SeqCst), ARM_FLAG_MOVING),
@@ -457,6 +494,58 @@ impl GripperPort for ObservedBoard<'_> {
         let r = GripperPort::stop(self.link);
         self.note(r)
     }
+    fn status(&mut self) -> Result<EffectorStatus, EffectorError> {
+        let r = GripperPort::status(self.link);
+        self.note(r)
+    }
+}
+
+/// A pick the worker has begun and not ended: answered (and journaled `finished`) only once
+/// its fruit's fate is known.
+struct OpenPick {
+    request: PickRequest,
+    state: Interrupted,
+    phase_duration: [Duration; PICK_PHASES_TIMED],
+}
+
+impl OpenPick {
+    fn new(request: PickRequest) -> Self {
+        Self {
+            request,
+            state: Interrupted {
+                request_id: request.request_id,
+                target_mm: request.target_base_mm,
+                last_phase: None,
+                gripped: false,
+                released: false,
+                why: String::new(),
+            },
+            phase_duration: [Duration::ZERO; PICK_PHASES_TIMED],
+        }
+    }
+
+    /// Follows the cycle's steps (the journal gets the same).
+    fn observe(&mut self, step: CycleStep) {
+        match step {
+            CycleStep::Phase(PickPhase::Idle | PickPhase::SafeStop) => {}
+            CycleStep::Phase(p) => self.state.last_phase = Some(p),
+            CycleStep::Jaws { holding: true } => self.state.gripped = true,
+            CycleStep::Jaws { holding: false } => self.state.released = true,
+        }
+    }
+}
+
+/// Journals a step of `request_id`; a failure is logged, not fatal (the arm is moving: stopping
+/// it in the canopy for a journal line would be worse than a lost line).
+fn journal_step(journal: &mut PickJournal, request_id: u64, step: CycleStep) {
+    let r = match step {
+        CycleStep::Phase(PickPhase::Idle | PickPhase::SafeStop) => Ok(()),
+        CycleStep::Phase(p) => journal.phase(request_id, p),
+        CycleStep::Jaws { holding } => journal.jaws(request_id, holding),
+    };
+    if let Err(e) = r {
+        log::error!("pick journal {}: {e}", journal.path().display());
+    }
 }
 
 struct Worker {
@@ -464,6 +553,8 @@ struct Worker {
     cycle: PickCycle,
     arm: Fr5,
     link: Serial,
+    journal: PickJournal,
+    open: Option<OpenPick>,
     jobs: Receiver<Job>,
     events: Sender<Event>,
     abort: Arc<AtomicBool>,
@@ -485,6 +576,7 @@ impl Worker {
             self.fatal(why);
             return;
         }
+        self.take_over();
         self.emit(Event::Ready);
         loop {
             match self.jobs.recv_timeout(self.settings.idle_poll) {
@@ -497,7 +589,10 @@ impl Worker {
                     // controller that went away with the graph would make a second stop wait
                     // out its timeouts).
                     if self.abort.load(Ordering::SeqCst) && !self.safe_stopped {
-                        let _ = self.safe_stop();
+                        match self.safe_stop() {
+                            Ok(()) => log::info!("stopping: arm StopMotion and end-effector STOP sent"),
+                            Err(e) => log::error!("stopping: {e}"),
+                        }
                     }
                     return;
                 }
@@ -576,19 +671,51 @@ impl Worker {
         safe_stop(&mut arm, &mut board)
     }
 
-    fn pick(&mut self, req: PickRequest) {
-        let report = if self.safe_stopped || self.abort.load(Ordering::SeqCst) {
-            let mut r = PickReport::refused(NotAccepted::SafeStopped.to_string());
-            if !self.safe_stopped {
-                // A stop raced this request: it ran no motion, and the stop job follows.
-                r.reason = "safety stop".into();
+    /// What the last hwio left: a pick open in the journal, a fruit in the jaws, the arm away
+    /// from the initial pose. With any of them hwio starts in the safe stop and says so; the
+    /// next Resume recovers (finishing the pick, depositing the fruit, going home).
+    fn take_over(&mut self) {
+        let path = self.settings.journal_path.clone();
+        let view = JournalView::read(&path).unwrap_or_else(|e| {
+            log::error!(
+                "pick journal {}: {e}: an interrupted pick cannot be finished",
+                path.display()
+            );
+            JournalView::default()
+        });
+        if view.bad_lines > 0 {
+            log::warn!(
+                "pick journal {}: {} unreadable line(s) ignored",
+                path.display(),
+                view.bad_lines
+            );
+        }
+        let open = view.open_picks();
+        if let Some((last, older)) = open.split_last() {
+            for p in older {
+                // Only the latest pick can have its fruit in the jaws.
+                let why = "interrupted; a later pick began after it";
+                if let Err(e) = self
+                    .journal
+                    .finished(p.request_id, PickOutcome::Aborted, why, [0; PICK_PHASES_TIMED])
+                {
+                    log::error!("pick journal {}: {e}", path.display());
+                }
+                log::warn!("pick {:#x}: {why}: closed as aborted", p.request_id);
             }
-            r
-        } else {
-            self.status
-                .pick_request_id
-                .store(req.request_id, Ordering::SeqCst);
-            let status = self.status.clone();
+            let mut request: PickRequest = bytemuck::Zeroable::zeroed();
+            request.format_version = FORMAT_VERSION;
+            request.request_id = last.request_id;
+            request.track_id = last.track_id;
+            request.target_base_mm = last.target_base_mm;
+            let mut o = OpenPick::new(request);
+            o.state.last_phase = last.last_phase;
+            o.state.gripped = last.gripped;
+            o.state.released = last.released;
+            o.state.why = "hwio restarted during the pick".into();
+            self.open = Some(o);
+        }
+        let found = {
             let mut arm = Observed {
                 arm: &mut self.arm,
                 status: &self.status,
@@ -597,35 +724,170 @@ impl Worker {
                 link: &mut self.link,
                 status: &self.status,
             };
-            let rep = self
-                .cycle
-                .run(&mut arm, &mut board, req.target_base_mm, &self.abort, &mut |p| {
-                    status.set_phase(p)
-                });
-            self.status.pick_request_id.store(0, Ordering::SeqCst);
-            if rep.outcome == PickOutcome::Aborted && self.abort.load(Ordering::SeqCst) {
-                self.safe_stopped = true;
-                self.status.set_phase(PickPhase::SafeStop);
-            } else if rep.outcome == PickOutcome::Aborted {
-                // A fault, not a safety command: the arm is stopped where it is.
-                self.status.set_phase(PickPhase::SafeStop);
-            } else {
-                self.status.set_phase(PickPhase::Idle);
-            }
-            rep
+            crate::recovery::look(&self.settings.geometry, &mut arm, &mut board)
         };
+        let (described, away, holding) = match &found {
+            Ok(f) => (
+                f.describe(),
+                f.from_home_mm > self.settings.home_tolerance_mm,
+                f.board == BoardState::Holding,
+            ),
+            Err(e) => (format!("arm or jaws unreadable ({e})"), false, false),
+        };
+        if self.open.is_none() && !away && !holding {
+            return;
+        }
+        let mut what = vec![described];
+        if let Some(o) = &self.open {
+            what.push(format!(
+                "pick {:#x} was interrupted in {}",
+                o.request.request_id,
+                o.state
+                    .last_phase
+                    .map_or("its acceptance", crate::journal::phase_word)
+            ));
+        }
+        let then = format!(
+            "{}returns to the initial pose at {:.0} %",
+            if holding || self.open.is_some() {
+                "finishes the pick, deposits any fruit in the jaws and "
+            } else {
+                ""
+            },
+            self.settings.recovery_speed_percent
+        );
+        self.safe_stopped = true;
+        self.status.set_phase(PickPhase::SafeStop);
+        if let Some(o) = &self.open {
+            self.status
+                .pick_request_id
+                .store(o.request.request_id, Ordering::SeqCst);
+        }
+        if self.settings.recover_at_start {
+            // A first start (of the robot, or after the supervisor died): no safety command
+            // will come to end a stop, and the arm must not be left where it stands.
+            log::warn!("on start: {}: the robot now {then}", what.join("; "));
+            self.resume(self.stop_generation.load(Ordering::SeqCst));
+        } else {
+            // Restarted by the supervisor, which holds a SafeStop and sends Resume when the
+            // graph is healthy.
+            log::warn!(
+                "on start: {}: the arm stays stopped until Resume, then {then}",
+                what.join("; ")
+            );
+            self.abort.store(true, Ordering::SeqCst);
+        }
+    }
+
+    /// Answers a pick: journaled `finished` first, then reported.
+    fn finish(&mut self, request: PickRequest, report: PickReport) {
+        let ns = report
+            .phase_duration
+            .map(|d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX));
+        if let Err(e) = self
+            .journal
+            .finished(request.request_id, report.outcome, &report.reason, ns)
+        {
+            log::error!("pick journal {}: {e}", self.journal.path().display());
+        }
+        self.status.pick_request_id.store(0, Ordering::SeqCst);
         log::info!(
             "pick {} (track {}) at {:?} mm: {:?}, {}",
-            req.request_id,
-            req.track_id,
-            req.target_base_mm,
+            request.request_id,
+            request.track_id,
+            request.target_base_mm,
             report.outcome,
             report.reason
         );
         self.emit(Event::PickDone {
-            request: req,
+            request,
             report: Box::new(report),
         });
+    }
+
+    fn pick(&mut self, req: PickRequest) {
+        if self.safe_stopped || self.abort.load(Ordering::SeqCst) {
+            let mut r = PickReport::refused(NotAccepted::SafeStopped.to_string());
+            if !self.safe_stopped {
+                // A stop raced this request: it ran no motion, and the stop job follows.
+                r.reason = "safety stop".into();
+            }
+            log::info!("pick {} refused: {}", req.request_id, r.reason);
+            self.emit(Event::PickDone {
+                request: req,
+                report: Box::new(r),
+            });
+            return;
+        }
+        // On disk before anything moves: without it, nothing could finish this pick later.
+        if let Err(e) = self
+            .journal
+            .accepted(req.request_id, req.track_id, req.target_base_mm)
+        {
+            let why = format!("pick journal {}: {e}", self.journal.path().display());
+            log::error!("pick {} refused: {why}", req.request_id);
+            self.emit(Event::PickDone {
+                request: req,
+                report: Box::new(PickReport::refused(why)),
+            });
+            return;
+        }
+        self.status
+            .pick_request_id
+            .store(req.request_id, Ordering::SeqCst);
+        let mut open = OpenPick::new(req);
+        let status = self.status.clone();
+        let rep = {
+            let journal = &mut self.journal;
+            let mut arm = Observed {
+                arm: &mut self.arm,
+                status: &self.status,
+            };
+            let mut board = ObservedBoard {
+                link: &mut self.link,
+                status: &self.status,
+            };
+            self.cycle.run_observed(
+                &mut arm,
+                &mut board,
+                req.target_base_mm,
+                &self.abort,
+                &mut |step| {
+                    journal_step(journal, req.request_id, step);
+                    open.observe(step);
+                    if let CycleStep::Phase(p) = step {
+                        status.set_phase(p);
+                    }
+                },
+            )
+        };
+        open.phase_duration = rep.phase_duration;
+        if rep.outcome == PickOutcome::Aborted {
+            // Stopped where it is (a safety command or a fault): picks are refused until a
+            // Resume has brought the arm home.
+            self.safe_stopped = true;
+            self.abort.store(true, Ordering::SeqCst);
+            self.status.set_phase(PickPhase::SafeStop);
+            if rep.may_hold_fruit() {
+                open.state.why = rep.reason.clone();
+                log::warn!(
+                    "pick {} (track {}) interrupted ({}) with its fruit possibly in the jaws: \
+                     answered once the recovery after Resume has deposited it",
+                    req.request_id,
+                    req.track_id,
+                    rep.reason
+                );
+                self.emit(Event::PickHeld {
+                    request_id: req.request_id,
+                    why: rep.reason.clone(),
+                });
+                self.open = Some(open);
+                return;
+            }
+        } else {
+            self.status.set_phase(PickPhase::Idle);
+        }
+        self.finish(req, rep);
     }
 
     fn stop(&mut self) {
@@ -650,8 +912,16 @@ impl Worker {
             self.abort.store(true, Ordering::SeqCst);
             return;
         }
-        match self.go_home() {
-            Ok(()) => {
+        match self.recover() {
+            Ok(recovered) => {
+                if let (Some(open), Some((outcome, reason))) = (self.open.take(), recovered.outcome) {
+                    let mut report = PickReport::refused(reason);
+                    report.outcome = outcome;
+                    report.phase_duration = open.phase_duration;
+                    report.gripped = open.state.gripped;
+                    report.released = open.state.released || recovered.deposited;
+                    self.finish(open.request, report);
+                }
                 self.safe_stopped = false;
                 self.status.set_phase(PickPhase::Idle);
                 self.emit(Event::Resumed);
@@ -668,36 +938,53 @@ impl Worker {
         }
     }
 
-    /// The initial pose at the recovery speed, checked like every other motion.
-    fn go_home(&mut self) -> Result<(), String> {
+    /// The recovery (crate::recovery) at the recovery speed: the open pick finished, a fruit in
+    /// the jaws deposited, the arm at the initial pose; each step journaled under the open pick.
+    fn recover(&mut self) -> Result<crate::recovery::Recovered, String> {
         self.status.set_phase(PickPhase::ReturnHome);
-        let home = self.settings.geometry.initial_pose;
-        if !self.settings.geometry.inside(&home[..3]) {
-            return Err("the initial pose lies outside the workspace box".into());
-        }
         let timeout = self
             .settings
             .pick
             .motion_timeout
             .div_f64(self.settings.pick.time_scale.max(1e-3))
             .max(Duration::from_millis(100));
-        let speed = self.settings.recovery_speed_percent;
+        let s = RecoverySettings {
+            speed_percent: self.settings.recovery_speed_percent,
+            motion_timeout: timeout,
+            arrival_tolerance_mm: self.settings.pick.arrival_tolerance_mm,
+        };
+        let snapshot = self.open.as_ref().map(|o| o.state.clone());
+        let id = snapshot.as_ref().map(|i| i.request_id);
+        let status = self.status.clone();
+        let journal = &mut self.journal;
+        let open = &mut self.open;
         let mut arm = Observed {
             arm: &mut self.arm,
             status: &self.status,
         };
-        arm.check_ready().map_err(|e| format!("not ready: {e}"))?;
-        let joints = arm.inverse_kin(&home).map_err(|e| format!("initial pose: {e}"))?;
-        arm.prepare(speed).map_err(|e| e.to_string())?;
-        arm.move_j(&joints, &home).map_err(|e| e.to_string())?;
-        match arm.wait_done(timeout, &self.abort) {
-            Ok(MotionEnd::Done) => Ok(()),
-            Ok(MotionEnd::Aborted) => Err("safety stop during the return home".into()),
-            Err(e) => {
-                let _ = arm.stop();
-                Err(e.to_string())
-            }
-        }
+        let mut board = ObservedBoard {
+            link: &mut self.link,
+            status: &self.status,
+        };
+        crate::recovery::recover(
+            &self.settings.geometry,
+            &s,
+            &mut arm,
+            &mut board,
+            snapshot.as_ref(),
+            &self.abort,
+            &mut |step| {
+                if let Some(id) = id {
+                    journal_step(journal, id, step);
+                }
+                if let Some(o) = open.as_mut() {
+                    o.observe(step);
+                }
+                if let CycleStep::Phase(p) = step {
+                    status.set_phase(p);
+                }
+            },
+        )
     }
 
     /// While idle: the fault code, the board heartbeat, and the link-loss clocks.

@@ -3,16 +3,24 @@
 //! malformed result, lost server, timeout) into one committed outcome, and reports what happened
 //! as events for the process to log and count.
 //!
+//! A pick whose result never comes (the server went away, the answer was unreadable) and the
+//! attempts an earlier planning process left open are settled from hwio's pick journal
+//! ([`crate::settle`]); nothing new is picked before those left open are settled.
+//!
 //! The pick service is behind [`PickLink`] so that these rules are unit-tested here with a fake
 //! link; `main.rs` implements it over `RequestClient<PickRequest, PickResult>`.
 
-use crate::harvest_log::{RunInfo, RunMode};
+use crate::harvest_log::{AttemptRecord, RunInfo, RunMode};
 use crate::planner::{PlannerError, PlannerState, Settlement};
 use crate::session::{PlanningSession, SessionError, SessionStep};
+use crate::settle::{verdict, Verdict};
 use bytemuck::Zeroable;
+use pepper_hwio::journal::JournalView;
 use pepper_shared_types::{
-    ArmState, PickOutcome, PickRequest, PickResult, RejectReason, TrackList, FORMAT_VERSION,
+    ArmState, PickOutcome, PickRequest, PickResult, RejectReason, TrackList, ARM_FLAG_PICK_IN_PROGRESS,
+    FORMAT_VERSION,
 };
+use std::path::PathBuf;
 
 /// Which run a starting planning process works on (docs/planning.md, "Runs"): `--new-run`
 /// starts a new one; a restart by the supervisor (`restarts > 0`) always continues the latest,
@@ -31,6 +39,10 @@ pub fn choose_run_mode(new_run: bool, restarts: u32, latest: Option<&RunInfo>) -
 
 /// While the pick server stays missing, the log line is repeated at this period.
 const STILL_MISSING_LOG_NS: u64 = 30_000_000_000;
+/// While something waits on hwio's pick journal, it is read at most this often.
+const JOURNAL_READ_NS: u64 = 100_000_000;
+/// A wait on the journal is reported again at this period.
+const STILL_WAITING_LOG_NS: u64 = 10_000_000_000;
 
 /// The client side of the pick service.
 pub trait PickLink {
@@ -72,6 +84,9 @@ pub enum DriverEvent {
     Unexpected(String),
     /// The task is complete; the run is ended in the log.
     Completed,
+    /// A pick's end is awaited from hwio's pick journal (said when the wait begins and every
+    /// 10 s while it lasts).
+    AwaitingJournal { request_id: u64, why: String },
 }
 
 /// Counters for the stage statistics.
@@ -84,10 +99,36 @@ pub struct DriverCounters {
     pub server_missing_checks: u64,
 }
 
+/// The pick in flight: `pending` is None once the link lost it (its end then comes from the
+/// journal).
+struct InFlight<P> {
+    request: PickRequest,
+    pending: Option<P>,
+    lost_since_ns: u64,
+    last_wait_log_ns: Option<u64>,
+}
+
+/// An attempt an earlier planning process left without a known outcome.
+struct Earlier {
+    attempt: AttemptRecord,
+    /// NULL in the log: settled before anything else. (`unknown` ones only get a better
+    /// answer if the journal has one.)
+    must_settle: bool,
+    last_wait_log_ns: Option<u64>,
+}
+
 /// Planning session + the pick in flight.
 pub struct PlanningDriver<P> {
     session: PlanningSession,
-    in_flight: Option<(PickRequest, P)>,
+    in_flight: Option<InFlight<P>>,
+    earlier: Vec<Earlier>,
+    /// When this driver first ran (the earlier attempts were lost then).
+    started_ns: Option<u64>,
+    journal_path: Option<PathBuf>,
+    /// The journal as last read: (when, what).
+    journal: Option<(u64, Result<JournalView, String>)>,
+    /// Time of hwio's latest arm state without a pick in progress.
+    idle_arm_ns: Option<u64>,
     retry_ns: u64,
     /// When the server was first found missing (None while one is attached).
     missing_since_ns: Option<u64>,
@@ -110,9 +151,24 @@ fn local_result(request: &PickRequest, outcome: PickOutcome, reason: &str) -> Pi
 impl<P> PlanningDriver<P> {
     /// `retry_ms` is `planning.pick_server_retry_ms`.
     pub fn new(session: PlanningSession, retry_ms: u64) -> Self {
+        let earlier = session
+            .info()
+            .unsettled
+            .iter()
+            .map(|a| Earlier {
+                attempt: a.clone(),
+                must_settle: a.outcome.is_none(),
+                last_wait_log_ns: None,
+            })
+            .collect();
         Self {
             session,
             in_flight: None,
+            earlier,
+            started_ns: None,
+            journal_path: None,
+            journal: None,
+            idle_arm_ns: None,
             retry_ns: retry_ms.saturating_mul(1_000_000),
             missing_since_ns: None,
             next_check_ns: 0,
@@ -122,8 +178,19 @@ impl<P> PlanningDriver<P> {
         }
     }
 
+    /// hwio's pick journal (`arm.pick_journal_path`); without one it reads as empty.
+    pub fn with_journal(mut self, path: PathBuf) -> Self {
+        self.journal_path = Some(path);
+        self
+    }
+
     pub fn session(&self) -> &PlanningSession {
         &self.session
+    }
+
+    /// Attempts left open by an earlier planning process that are not settled yet.
+    pub fn open_earlier(&self) -> usize {
+        self.earlier.iter().filter(|e| e.must_settle).count()
     }
 
     pub fn counters(&self) -> &DriverCounters {
@@ -132,7 +199,7 @@ impl<P> PlanningDriver<P> {
 
     /// The request in flight, if any.
     pub fn in_flight(&self) -> Option<&PickRequest> {
-        self.in_flight.as_ref().map(|(r, _)| r)
+        self.in_flight.as_ref().map(|f| &f.request)
     }
 
     /// Events since the last call.
@@ -155,6 +222,9 @@ impl<P> PlanningDriver<P> {
     }
 
     pub fn on_arm_state(&mut self, s: &ArmState) -> Result<(), SessionError> {
+        if s.validate().is_ok() && s.pick_request_id == 0 && s.flags & ARM_FLAG_PICK_IN_PROGRESS == 0 {
+            self.idle_arm_ns = Some(self.idle_arm_ns.map_or(s.time_ns, |t| t.max(s.time_ns)));
+        }
         match self.session.on_arm_state(s) {
             Ok(()) => Ok(()),
             Err(e) => self.input_error(e),
@@ -208,6 +278,11 @@ impl<P> PlanningDriver<P> {
             });
             return Ok(());
         }
+        // Nothing new before the picks an earlier planning left open are settled: their fruit
+        // may still be on the plant, or in the basket.
+        if self.open_earlier() > 0 {
+            return Ok(());
+        }
         // Only an idle planner can pick; it waits for a server before it looks at the list, so
         // that a missing hwio neither burns retries nor lets the task "complete" unpicked.
         if self.session.planner().state() == PlannerState::Idle && !self.server_ready(link, now_ns) {
@@ -236,7 +311,12 @@ impl<P> PlanningDriver<P> {
         let failure = match link.send(&request) {
             Ok(p) if link.receivers(&p) > 0 => {
                 self.counters.picks_sent += 1;
-                self.in_flight = Some((request, p));
+                self.in_flight = Some(InFlight {
+                    request,
+                    pending: Some(p),
+                    lost_since_ns: now_ns,
+                    last_wait_log_ns: None,
+                });
                 self.events.push(DriverEvent::Sent(request));
                 return Ok(());
             }
@@ -263,50 +343,186 @@ impl<P> PlanningDriver<P> {
         }
     }
 
-    /// Polls the pick in flight and its deadline. Call every loop iteration.
-    pub fn poll(&mut self, link: &mut impl PickLink<Pending = P>, now_ns: u64) -> Result<(), SessionError> {
-        if let Some((request, pending)) = &self.in_flight {
-            let request = *request;
-            let mut response = link.receive(pending);
-            if matches!(response, Ok(None)) && !link.is_connected(pending) {
-                // Look once more: the server may have answered and let go in between.
-                response = link.receive(pending);
-                if matches!(response, Ok(None)) {
-                    self.counters.picks_lost += 1;
-                    self.server_lost(now_ns);
-                    let r = local_result(
-                        &request,
-                        PickOutcome::Aborted,
-                        "hwio pick server went away before the result",
-                    );
-                    return self.settle(&r, now_ns);
+    /// The journal, read again when the last read is older than [`JOURNAL_READ_NS`].
+    fn journal_now(&mut self, now_ns: u64) -> Result<&JournalView, &str> {
+        let fresh = self
+            .journal
+            .as_ref()
+            .is_some_and(|(at, _)| now_ns.saturating_sub(*at) < JOURNAL_READ_NS);
+        if !fresh {
+            let read = match &self.journal_path {
+                Some(p) => JournalView::read(p).map_err(|e| format!("{}: {e}", p.display())),
+                None => Ok(JournalView::default()),
+            };
+            self.journal = Some((now_ns, read));
+        }
+        match &self.journal {
+            Some((_, Ok(j))) => Ok(j),
+            Some((_, Err(e))) => Err(e.as_str()),
+            None => Err("not read"),
+        }
+    }
+
+    fn wait_event(&mut self, request_id: u64, why: String, last_log: &mut Option<u64>, now_ns: u64) {
+        if last_log.is_none_or(|t| now_ns.saturating_sub(t) >= STILL_WAITING_LOG_NS) {
+            *last_log = Some(now_ns);
+            self.events.push(DriverEvent::AwaitingJournal { request_id, why });
+        }
+    }
+
+    /// Settles what an earlier planning process left open, from the journal.
+    fn settle_earlier_attempts(&mut self, now_ns: u64) -> Result<(), SessionError> {
+        if self.earlier.is_empty() {
+            return Ok(());
+        }
+        let since = *self.started_ns.get_or_insert(now_ns);
+        let give_up = self.session.planner().settings().pick_result_timeout_ns;
+        let idle = self.idle_arm_ns;
+        let mut earlier = std::mem::take(&mut self.earlier);
+        let mut result = Ok(());
+        earlier.retain_mut(|e| {
+            if result.is_err() {
+                return true;
+            }
+            let id = e.attempt.request_id;
+            let v = verdict(self.journal_now(now_ns), id, since, idle, now_ns, give_up);
+            match v {
+                Verdict::Settle {
+                    outcome,
+                    reason,
+                    phase_duration_ns,
+                } if e.must_settle || outcome != PickOutcome::Unknown && outcome != PickOutcome::Refused => {
+                    match self
+                        .session
+                        .settle_earlier(&e.attempt, outcome, reason, phase_duration_ns, now_ns)
+                    {
+                        Ok(s) => {
+                            self.counters.outcomes_committed += 1;
+                            self.events.push(DriverEvent::Settled(s));
+                            false
+                        }
+                        Err(err) => {
+                            result = Err(err);
+                            true
+                        }
+                    }
+                }
+                // An `unknown` attempt keeps its verdict unless the journal has the end.
+                Verdict::Settle { .. } => false,
+                Verdict::Wait(_) if !e.must_settle => true,
+                Verdict::Wait(why) => {
+                    let mut last = e.last_wait_log_ns;
+                    self.wait_event(id, why, &mut last, now_ns);
+                    e.last_wait_log_ns = last;
+                    true
                 }
             }
-            match response {
-                Ok(Some(r)) if r.request_id != request.request_id => {
-                    self.events.push(DriverEvent::Unexpected(format!(
-                        "result for request {:#x} while {:#x} is in flight",
-                        r.request_id, request.request_id
-                    )));
-                }
-                Ok(Some(r)) => match r.validate() {
-                    Ok(()) => return self.settle(&r, now_ns),
-                    Err(reason) => {
-                        // hwio's answer to this very request, unreadable: the pick's end is
-                        // unknown, which is what aborted means.
-                        self.events.push(DriverEvent::Rejected {
-                            what: "pick result",
-                            reason,
-                        });
+        });
+        // `unknown` ones are looked at once (at start) and then left as they are.
+        earlier.retain(|e| e.must_settle);
+        self.earlier = earlier;
+        result
+    }
+
+    /// Polls the pick in flight and its deadline, and settles what waits on the journal. Call
+    /// every loop iteration.
+    pub fn poll(&mut self, link: &mut impl PickLink<Pending = P>, now_ns: u64) -> Result<(), SessionError> {
+        self.settle_earlier_attempts(now_ns)?;
+        if let Some(mut f) = self.in_flight.take() {
+            let request = f.request;
+            if let Some(pending) = &f.pending {
+                let mut response = link.receive(pending);
+                let mut lost = None;
+                if matches!(response, Ok(None)) && !link.is_connected(pending) {
+                    // Look once more: the server may have answered and let go in between.
+                    response = link.receive(pending);
+                    if matches!(response, Ok(None)) {
                         self.counters.picks_lost += 1;
-                        let why = format!("unreadable pick result ({})", reason.as_str());
-                        return self.settle(&local_result(&request, PickOutcome::Aborted, &why), now_ns);
+                        self.server_lost(now_ns);
+                        lost = Some("hwio's pick server went away before the result".to_string());
                     }
-                },
-                Ok(None) => {}
-                Err(e) => self
-                    .events
-                    .push(DriverEvent::Unexpected(format!("pick response: {e}"))),
+                }
+                match response {
+                    Ok(Some(r)) if r.request_id != request.request_id => {
+                        self.events.push(DriverEvent::Unexpected(format!(
+                            "result for request {:#x} while {:#x} is in flight",
+                            r.request_id, request.request_id
+                        )));
+                    }
+                    Ok(Some(r)) => match r.validate() {
+                        Ok(()) => return self.settle(&r, now_ns),
+                        Err(reason) => {
+                            // hwio's answer to this very request, unreadable: its journal
+                            // has the end.
+                            self.events.push(DriverEvent::Rejected {
+                                what: "pick result",
+                                reason,
+                            });
+                            self.counters.picks_lost += 1;
+                            lost = Some(format!("unreadable pick result ({})", reason.as_str()));
+                        }
+                    },
+                    Ok(None) => {}
+                    Err(e) => self
+                        .events
+                        .push(DriverEvent::Unexpected(format!("pick response: {e}"))),
+                }
+                if let Some(why) = lost {
+                    f.pending = None;
+                    f.lost_since_ns = now_ns;
+                    self.events.push(DriverEvent::AwaitingJournal {
+                        request_id: request.request_id,
+                        why: format!("{why}: its end is read from hwio's pick journal"),
+                    });
+                    f.last_wait_log_ns = Some(now_ns);
+                }
+            }
+            let deadline_passed = matches!(
+                self.session.planner().state(),
+                PlannerState::PickOutstanding { sent_ns, .. }
+                    if now_ns.saturating_sub(sent_ns) >= self.session.planner().settings().pick_result_timeout_ns
+            );
+            // A pick open in hwio's journal is being finished: the deadline does not make it
+            // `unknown` (settle.rs).
+            let open_in_journal = (f.pending.is_none() || deadline_passed)
+                && self
+                    .journal_now(now_ns)
+                    .ok()
+                    .and_then(|j| j.get(request.request_id))
+                    .is_some_and(|p| p.finished.is_none());
+            if f.pending.is_none() || deadline_passed {
+                // The planner's own deadline decides `unknown`; the journal decides the rest.
+                let idle = self.idle_arm_ns;
+                match verdict(
+                    self.journal_now(now_ns),
+                    request.request_id,
+                    f.lost_since_ns,
+                    idle,
+                    now_ns,
+                    u64::MAX,
+                ) {
+                    Verdict::Settle {
+                        outcome,
+                        reason,
+                        phase_duration_ns,
+                    } if f.pending.is_none() || outcome != PickOutcome::Refused => {
+                        let mut r = local_result(&request, outcome, &reason);
+                        r.phase_duration_ns = phase_duration_ns;
+                        return self.settle(&r, now_ns);
+                    }
+                    Verdict::Settle { .. } => {}
+                    Verdict::Wait(why) => {
+                        if f.pending.is_none() || open_in_journal {
+                            let mut last = f.last_wait_log_ns;
+                            self.wait_event(request.request_id, why, &mut last, now_ns);
+                            f.last_wait_log_ns = last;
+                        }
+                    }
+                }
+            }
+            self.in_flight = Some(f);
+            if open_in_journal {
+                return Ok(());
             }
         }
         if let Some(s) = self.session.on_tick(now_ns)? {
@@ -324,6 +540,8 @@ mod tests {
     use super::*;
     use crate::harvest_log::HarvestLog;
     use crate::testkit::*;
+    use pepper_hwio::journal::PickJournal;
+    use pepper_shared_types::{PickPhase, PICK_PHASES_TIMED};
     use std::cell::RefCell;
     use std::collections::VecDeque;
     use std::rc::Rc;
@@ -383,27 +601,63 @@ mod tests {
         link: FakeLink,
         now: u64,
         seq: u64,
-        _dir: tempfile::TempDir,
+        /// hwio's pick journal, written by the test in hwio's place.
+        journal: PickJournal,
+        dir: tempfile::TempDir,
+    }
+
+    fn start_driver(dir: &std::path::Path, mode: RunMode) -> PlanningDriver<(u64, usize)> {
+        let log = HarvestLog::open(&dir.join("h.sqlite")).unwrap();
+        let mut s = settings();
+        s.aborted_retries = 0;
+        s.pick_result_timeout_ns = 5_000_000_000;
+        let session = PlanningSession::start(log, s, mode, "test").unwrap();
+        PlanningDriver::new(session, 1_000).with_journal(dir.join("pick-journal.jsonl"))
     }
 
     impl Rig {
         fn new(servers: usize) -> Self {
             let dir = tempfile::tempdir().unwrap();
-            let log = HarvestLog::open(&dir.path().join("h.sqlite")).unwrap();
-            let mut s = settings();
-            s.aborted_retries = 0;
-            s.pick_result_timeout_ns = 5_000_000_000;
-            let session = PlanningSession::start(log, s, RunMode::New, "test").unwrap();
             Self {
-                driver: PlanningDriver::new(session, 1_000),
+                driver: start_driver(dir.path(), RunMode::New),
                 link: FakeLink {
                     servers,
                     ..Default::default()
                 },
                 now: 1_000_000_000,
                 seq: 0,
-                _dir: dir,
+                journal: PickJournal::open(&dir.path().join("pick-journal.jsonl")).unwrap(),
+                dir,
             }
+        }
+
+        /// hwio took `req` and got as far as a fruit in the jaws.
+        fn journal_holding(&mut self, req: &PickRequest) {
+            self.journal
+                .accepted(req.request_id, req.track_id, req.target_base_mm)
+                .unwrap();
+            self.journal.phase(req.request_id, PickPhase::CutAndGrip).unwrap();
+            self.journal.jaws(req.request_id, true).unwrap();
+        }
+
+        fn journal_end(&mut self, req: &PickRequest, outcome: PickOutcome, why: &str) {
+            self.journal
+                .finished(req.request_id, outcome, why, [2_000_000; PICK_PHASES_TIMED])
+                .unwrap();
+        }
+
+        /// Frames until an outcome is committed (or `n` frames pass); the events seen.
+        fn frames_until_settled(&mut self, fruits: &[(u64, [f64; 3])], n: usize) -> Vec<DriverEvent> {
+            let mut all = Vec::new();
+            for _ in 0..n {
+                let ev = self.frame(fruits);
+                let done = ev.iter().any(|e| matches!(e, DriverEvent::Settled(_)));
+                all.extend(ev);
+                if done {
+                    break;
+                }
+            }
+            all
         }
 
         /// One frame at home with the given fruits (camera frame), then a poll.
@@ -505,27 +759,43 @@ mod tests {
     }
 
     #[test]
-    fn a_server_lost_during_the_pick_settles_it_as_aborted() {
+    fn a_server_lost_during_the_pick_is_settled_from_hwios_journal() {
         let mut rig = Rig::new(1);
         while rig.link.sent.is_empty() {
             rig.frame(&FRUITS);
         }
         let req = rig.link.sent[0];
+        rig.journal_holding(&req);
         rig.link.servers = 0;
         rig.link.disconnected.borrow_mut().push(req.request_id);
-        let ev = rig.frame(&FRUITS);
+        // Lost, and open in the journal: waited for, said so, never called aborted, and not
+        // timed out either (the next hwio finishes it).
+        let ev = rig.frames_until_settled(&FRUITS, 400);
+        assert!(!ev.iter().any(|e| matches!(e, DriverEvent::Settled(_))), "{ev:?}");
         assert!(
-            ev.iter()
-                .any(|e| matches!(e, DriverEvent::Settled(s) if s.outcome == PickOutcome::Aborted)),
+            ev.iter().any(|e| matches!(e, DriverEvent::AwaitingJournal { request_id, why }
+                if *request_id == req.request_id && why.contains("holding a fruit"))),
             "{ev:?}"
         );
-        assert!(ev.iter().any(|e| matches!(e, DriverEvent::ServerMissing { .. })));
-        assert_eq!(rig.outcomes()[0].1, "aborted");
-        assert!(rig.outcomes()[0].2.contains("went away"));
-        // With no retries the fruit is frozen: it is never requested again.
+        assert!(rig.driver.in_flight().is_some());
+        // The next hwio deposits the fruit and journals the success.
         rig.link.servers = 1;
+        rig.journal_end(&req, PickOutcome::Success, "in the basket (recovered after: hwio restarted)");
+        let ev = rig.frames_until_settled(&FRUITS, 10);
+        assert!(
+            ev.iter()
+                .any(|e| matches!(e, DriverEvent::Settled(s) if s.outcome == PickOutcome::Success)),
+            "{ev:?}"
+        );
+        assert_eq!(rig.outcomes()[0].1, "success");
+        assert!(rig.outcomes()[0].2.contains("recovered after"));
+        let log = rig.driver.session().log();
+        let a = &log.attempts(rig.driver.session().run_id()).unwrap()[0];
+        assert_eq!(a.phase_ms, [Some(2.0); PICK_PHASES_TIMED], "phase times from the journal");
+        // The fruit is frozen: never requested again.
+        let on_plant: Vec<_> = FRUITS.iter().copied().filter(|(id, _)| *id != req.track_id).collect();
         for _ in 0..100 {
-            rig.frame(&FRUITS);
+            rig.frame(&on_plant);
             if let Some(r) = rig.driver.in_flight().copied() {
                 rig.link.answer(&r, PickOutcome::Success);
             }
@@ -537,6 +807,57 @@ mod tests {
             .filter(|r| r.track_id == req.track_id)
             .count();
         assert_eq!(n, 1);
+    }
+
+    #[test]
+    fn a_lost_request_hwio_never_journaled_is_refused_once_hwio_is_seen_idle() {
+        let mut rig = Rig::new(1);
+        while rig.link.sent.is_empty() {
+            rig.frame(&FRUITS);
+        }
+        let req = rig.link.sent[0];
+        rig.link.disconnected.borrow_mut().push(req.request_id);
+        // Frames bring idle arm states (hwio read its queue and never took the request).
+        let ev = rig.frames_until_settled(&FRUITS, 100);
+        assert!(
+            ev.iter()
+                .any(|e| matches!(e, DriverEvent::Settled(s) if s.outcome == PickOutcome::Refused)),
+            "{ev:?}"
+        );
+        assert_eq!(rig.outcomes()[0].2, crate::settle::NEVER_REACHED_HWIO);
+    }
+
+    #[test]
+    fn attempts_an_earlier_planning_left_open_are_settled_before_anything_is_picked() {
+        let mut rig = Rig::new(1);
+        while rig.link.sent.is_empty() {
+            rig.frame(&FRUITS);
+        }
+        let req = rig.link.sent[0];
+        rig.journal_holding(&req);
+        // Planning dies with the pick in flight; hwio finishes it meanwhile.
+        rig.driver = start_driver(rig.dir.path(), RunMode::ResumeLatest);
+        assert_eq!(rig.driver.open_earlier(), 1);
+        let sent_before = rig.link.sent.len();
+        for _ in 0..30 {
+            rig.frame(&FRUITS);
+        }
+        assert_eq!(rig.link.sent.len(), sent_before, "nothing new while the old pick is open");
+        assert_eq!(rig.driver.open_earlier(), 1);
+        rig.journal_end(&req, PickOutcome::Success, "in the basket");
+        let ev = rig.frames_until_settled(&FRUITS, 10);
+        assert!(
+            ev.iter().any(|e| matches!(e, DriverEvent::Settled(s)
+                if s.request_id == req.request_id && s.outcome == PickOutcome::Success)),
+            "{ev:?}"
+        );
+        assert_eq!(rig.driver.open_earlier(), 0);
+        // Then picking goes on, without the picked fruit.
+        for _ in 0..10 {
+            rig.frame(&FRUITS);
+        }
+        let next = rig.link.sent[sent_before..].first().expect("picking resumed");
+        assert_ne!(next.track_id, req.track_id);
     }
 
     #[test]
@@ -575,7 +896,9 @@ mod tests {
             "{ev:?}"
         );
         assert!(rig.driver.in_flight().is_some());
-        // An unreadable answer to this request: rejected and the pick aborted.
+        // An unreadable answer to this request: rejected, and the end read from the journal.
+        rig.journal_holding(&req);
+        rig.journal_end(&req, PickOutcome::Failed, "missed the peduncle");
         let mut bad = pick_result(&req, PickOutcome::Success, "x");
         bad.outcome = 77;
         rig.link
@@ -589,7 +912,9 @@ mod tests {
             what: "pick result",
             reason: RejectReason::UnknownEnumValue
         }));
-        assert_eq!(rig.outcomes()[0].1, "aborted");
+        rig.frames_until_settled(&FRUITS, 10);
+        assert_eq!(rig.outcomes()[0].1, "failed");
+        assert_eq!(rig.outcomes()[0].2, "missed the peduncle");
         // A send that fails ends the attempt as refused, and nothing is in flight.
         rig.link.fail_send = true;
         let mut refused = false;
@@ -638,7 +963,7 @@ mod tests {
     }
 
     #[test]
-    fn a_pick_without_result_times_out_as_aborted() {
+    fn a_pick_without_result_times_out_as_unknown_unless_hwio_journaled_it() {
         let mut rig = Rig::new(1);
         while rig.link.sent.is_empty() {
             rig.frame(&FRUITS);
@@ -646,8 +971,21 @@ mod tests {
         rig.now += 6_000_000_000;
         rig.frame(&FRUITS);
         let o = rig.outcomes();
-        assert_eq!(o[0].1, "aborted");
+        assert_eq!(o[0].1, "unknown", "nobody can tell: never `aborted`");
         assert!(o[0].2.contains("no pick result within"), "{o:?}");
         assert!(rig.driver.in_flight().is_none());
+        // A pick open in the journal at the deadline is waited for instead.
+        let mut rig = Rig::new(1);
+        while rig.link.sent.is_empty() {
+            rig.frame(&FRUITS);
+        }
+        let req = rig.link.sent[0];
+        rig.journal_holding(&req);
+        rig.now += 6_000_000_000;
+        let ev = rig.frames_until_settled(&FRUITS, 5);
+        assert!(!ev.iter().any(|e| matches!(e, DriverEvent::Settled(_))), "{ev:?}");
+        rig.journal_end(&req, PickOutcome::Success, "in the basket");
+        rig.frames_until_settled(&FRUITS, 10);
+        assert_eq!(rig.outcomes()[0].1, "success");
     }
 }

@@ -18,14 +18,18 @@ pub enum FreezeReason {
     RetriesExhausted,
     /// A new track appeared within the freeze radius of a frozen target.
     Inherited,
+    /// Nobody knows how its pick ended (outcome `unknown`): the fruit may be gone, so the
+    /// spot is not tried again.
+    PossiblyPicked,
 }
 
 impl FreezeReason {
-    pub const ALL: [FreezeReason; 4] = [
+    pub const ALL: [FreezeReason; 5] = [
         FreezeReason::Picked,
         FreezeReason::Failed,
         FreezeReason::RetriesExhausted,
         FreezeReason::Inherited,
+        FreezeReason::PossiblyPicked,
     ];
 
     /// The name stored in the harvest log.
@@ -35,6 +39,7 @@ impl FreezeReason {
             FreezeReason::Failed => "failed",
             FreezeReason::RetriesExhausted => "retries_exhausted",
             FreezeReason::Inherited => "inherited",
+            FreezeReason::PossiblyPicked => "possibly_picked",
         }
     }
 

@@ -12,6 +12,7 @@ pub mod log_cli;
 pub mod planner;
 pub mod pose;
 pub mod session;
+pub mod settle;
 
 #[cfg(test)]
 pub(crate) mod testkit;

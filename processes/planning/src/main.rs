@@ -76,16 +76,16 @@ fn start_session(config: &pepper_config::Config, new_run: bool) -> anyhow::Resul
     let session = PlanningSession::start(log, settings, mode, &config.to_toml())
         .with_context(|| format!("starting a run in {}", path.display()))?;
     let info = session.info();
+    let open = info.unsettled.iter().filter(|a| a.outcome.is_none()).count();
     log::info!(
-        "harvest log {}: {} run {} (epoch {}), {} frozen target(s) and {} attempt(s) restored, {} pick(s) \
-         left in flight by the last planning process closed as aborted",
+        "harvest log {}: {} run {} (epoch {}), {} frozen target(s) and {} attempt(s) restored, {open} pick(s) \
+         left in flight by the last planning process (settled from hwio's pick journal before anything else)",
         path.display(),
         if info.resumed { "resumed" } else { "new" },
         info.run_id,
         info.epoch,
         info.memory.frozen.len(),
         info.memory.attempts,
-        info.closed_unfinished
     );
     Ok(session)
 }
@@ -135,6 +135,9 @@ fn report(event: DriverEvent, runtime: &mut StageRuntime, service: &str, run_id:
         ),
         DriverEvent::Rejected { what, reason } => runtime.reject(what, reason),
         DriverEvent::Unexpected(what) => log::warn!("ignored: {what}"),
+        DriverEvent::AwaitingJournal { request_id, why } => {
+            log::info!("pick {request_id:#x}: nothing new is picked until its end is known: {why}")
+        }
         DriverEvent::Completed => {
             log::info!("harvest task complete: run {run_id} ended in the harvest log")
         }
@@ -154,7 +157,9 @@ fn run(config: &pepper_config::Config, new_run: bool) -> anyhow::Result<()> {
     let mut runtime = StageRuntime::new(&node, ns, StageId::Planning, period)?;
     let session = start_session(config, new_run)?;
     let run_id = session.run_id();
-    let mut driver = PlanningDriver::new(session, config.planning.pick_server_retry_ms);
+    let journal = config.pick_journal_path();
+    log::info!("pick ends read from hwio's pick journal {}", journal.display());
+    let mut driver = PlanningDriver::new(session, config.planning.pick_server_retry_ms).with_journal(journal);
     while node.wait(Duration::ZERO).is_ok() {
         runtime.tick();
         tracks.wait(period)?;
@@ -184,7 +189,7 @@ fn run(config: &pepper_config::Config, new_run: bool) -> anyhow::Result<()> {
         ];
     }
     if let Some(r) = driver.in_flight() {
-        // The next planning process closes it as aborted from the log.
+        // The next planning process settles it from hwio's pick journal.
         log::warn!("stopping with pick {:#x} in flight", r.request_id);
     }
     log::info!(

@@ -3,9 +3,10 @@
 //! a pick is recorded before it is sent, and its outcome (with its freeze) is committed before
 //! the planner may choose the next one.
 
-use crate::harvest_log::{HarvestLog, LogError, RunMode, Session};
+use crate::freeze::{FreezeReason, FrozenTarget};
+use crate::harvest_log::{AttemptRecord, HarvestLog, LogError, RunMode, Session};
 use crate::planner::{Planner, PlannerError, PlannerSettings, Settlement, TrackVerdict};
-use pepper_shared_types::{ArmState, PickRequest, PickResult, TrackList};
+use pepper_shared_types::{ArmState, PickOutcome, PickRequest, PickResult, TrackList, PICK_PHASES_TIMED};
 
 /// Errors of a session. `Input` errors are counted and the sample dropped; `Log` errors are
 /// fatal: without a working log the freeze cannot be kept, so planning must stop (and be
@@ -99,7 +100,53 @@ impl PlanningSession {
         self.commit(s)
     }
 
-    /// Times out a pick without result (recorded as aborted).
+    /// Commits the end of an attempt an earlier planning process left open (read from hwio's
+    /// pick journal, or `unknown`), with the freeze it causes: in this run through the planner,
+    /// in an older run (superseded meanwhile) straight to the log.
+    pub fn settle_earlier(
+        &mut self,
+        a: &AttemptRecord,
+        outcome: PickOutcome,
+        reason: String,
+        phase_duration_ns: [u64; PICK_PHASES_TIMED],
+        now_ns: u64,
+    ) -> Result<Settlement, SessionError> {
+        let s = if a.run_id == self.info.run_id {
+            self.planner.settle_earlier(
+                a.request_id,
+                a.track_id,
+                a.target_base_mm,
+                outcome,
+                reason,
+                phase_duration_ns,
+                now_ns,
+            )
+        } else {
+            let freeze = match outcome {
+                PickOutcome::Success => Some(FreezeReason::Picked),
+                PickOutcome::Failed => Some(FreezeReason::Failed),
+                PickOutcome::Unknown => Some(FreezeReason::PossiblyPicked),
+                PickOutcome::Aborted | PickOutcome::Refused => None,
+            };
+            Settlement {
+                request_id: a.request_id,
+                track_id: a.track_id,
+                outcome,
+                reason,
+                phase_duration_ns,
+                freeze: freeze.map(|reason| FrozenTarget {
+                    track_id: a.track_id,
+                    position_base_mm: a.target_base_mm,
+                    reason,
+                }),
+                interruptions: 0,
+            }
+        };
+        self.log.record_outcome(a.run_id, &s)?;
+        Ok(s)
+    }
+
+    /// Times out a pick without result (recorded as `unknown`).
     pub fn on_tick(&mut self, now_ns: u64) -> Result<Option<Settlement>, SessionError> {
         match self.planner.on_tick(now_ns) {
             Some(s) => Ok(Some(self.commit(s)?)),
@@ -112,7 +159,6 @@ impl PlanningSession {
 mod tests {
     use super::*;
     use crate::freeze::distance_mm;
-    use crate::harvest_log::INTERRUPTED_BY_RESTART;
     use crate::testkit::*;
     use pepper_shared_types::{PickOutcome, TrackList, FRAME_FLAG_ARM_IN_MOTION};
     use proptest::prelude::*;
@@ -217,6 +263,8 @@ mod tests {
         let mut sent: Vec<Vec<u64>> = vec![Vec::new(); world.fruits.len()];
         // (request, fruit, frames left)
         let mut outstanding: Option<(PickRequest, usize, u32)> = None;
+        // hwio's pick journal: the end of every pick it ran.
+        let mut journal = std::collections::HashMap::new();
         let tail = std::iter::repeat_n(Event::Frame, 400);
         for ev in events.iter().copied().chain(tail) {
             if session.planner().is_complete() && outstanding.is_none() {
@@ -228,12 +276,20 @@ mod tests {
                     world.frames_since_tracking_start = 0;
                 }
                 Event::RestartPlanning => {
-                    // hwio carries on with a pick in flight; its result is lost with planning.
-                    if let Some((_, fruit, _)) = outstanding.take() {
-                        world.execute(fruit);
+                    // hwio carries on with a pick in flight; its result is lost with planning
+                    // and kept in hwio's journal.
+                    if let Some((req, fruit, _)) = outstanding.take() {
+                        journal.insert(req.request_id, world.execute(fruit));
                     }
                     drop(session);
                     session = start(path, RunMode::ResumeLatest, retries);
+                    // What the driver does before anything else: settle from the journal.
+                    for a in session.info().unsettled.clone() {
+                        let outcome = journal[&a.request_id];
+                        session
+                            .settle_earlier(&a, outcome, "from the journal".into(), [0; PICK_PHASES_TIMED], now)
+                            .unwrap();
+                    }
                 }
                 Event::Frame => {
                     now += FRAME_NS;
@@ -319,7 +375,8 @@ mod tests {
         #![proptest_config(ProptestConfig::with_cases(48))]
 
         /// No fruit is attempted again after a success or a failure; an aborted or refused
-        /// (or restart-interrupted) fruit at most `aborted_retries` more times; this holds
+        /// fruit at most `aborted_retries` more times; a pick interrupted by a planning restart
+        /// is settled from hwio's journal with its true outcome; this holds
         /// across tracking restarts (renumbered ids) and planning restarts (state from the
         /// harvest log), and the task still completes with every fruit settled.
         #[test]
@@ -352,10 +409,10 @@ mod tests {
                 prop_assert_eq!(f.attempts, ids.len(), "the emulated arm ran every request once");
                 let last = ids.last().map(|id| &outcome_of[id]);
                 if !f.on_plant {
-                    // Picked: the log says so, unless planning died before the result came
-                    // (then the attempt is closed as aborted by the restart).
+                    // Picked: the log says so, even when planning died before the result came
+                    // (settled from hwio's journal).
                     let (o, why) = last.expect("picked without a request");
-                    prop_assert!(o == "success" || (o == "aborted" && why == INTERRUPTED_BY_RESTART), "{o} {why}");
+                    prop_assert!(o == "success", "{o} {why}");
                 } else {
                     // Still on the plant: failed, or out of retries; never left untried.
                     let settled = matches!(last, Some((o, _)) if o == "failed")

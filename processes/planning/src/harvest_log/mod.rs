@@ -40,8 +40,6 @@ pub const PHASE_COLUMNS: [&str; PICK_PHASES_TIMED] = [
     "return_home_ms",
 ];
 
-/// The reason written into attempts that a restart of planning interrupted.
-pub const INTERRUPTED_BY_RESTART: &str = "planning restarted before the pick result arrived";
 
 /// Why the harvest log cannot be used.
 #[derive(Debug, thiserror::Error)]
@@ -141,8 +139,9 @@ pub struct Session {
     /// For the high 32 bits of request ids; unique across the whole log.
     pub epoch: u32,
     pub memory: PlannerMemory,
-    /// Attempts left without outcome by the previous planning process, now closed as aborted.
-    pub closed_unfinished: usize,
+    /// Attempts without a known outcome (in flight when the previous planning process died,
+    /// or `unknown`): settled from hwio's pick journal before anything else.
+    pub unsettled: Vec<AttemptRecord>,
 }
 
 pub fn outcome_name(o: PickOutcome) -> &'static str {
@@ -151,6 +150,7 @@ pub fn outcome_name(o: PickOutcome) -> &'static str {
         PickOutcome::Failed => "failed",
         PickOutcome::Aborted => "aborted",
         PickOutcome::Refused => "refused",
+        PickOutcome::Unknown => "unknown",
     }
 }
 

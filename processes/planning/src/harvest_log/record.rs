@@ -4,9 +4,10 @@
 use super::*;
 
 impl HarvestLog {
-    /// Starts or resumes a run for a starting planning process, in one transaction: closes
-    /// attempts the previous process left open, hands out a new epoch, and loads the frozen
-    /// targets and interrupted attempts of the run.
+    /// Starts or resumes a run for a starting planning process, in one transaction: hands out a
+    /// new epoch, and loads the frozen targets and interrupted attempts of the run, and the
+    /// attempts left without a known outcome (the caller settles them from hwio's pick journal
+    /// before anything else).
     pub fn start_session(
         &mut self,
         mode: RunMode,
@@ -51,13 +52,6 @@ impl HarvestLog {
                 (tx.last_insert_rowid(), false)
             }
         };
-        let closed_unfinished = tx
-            .execute(
-                "UPDATE attempts SET outcome = 'aborted', reason = ?1, finished_unix_ms = ?2
-                 WHERE outcome IS NULL",
-                params![INTERRUPTED_BY_RESTART, now],
-            )
-            .map_err(e)?;
         tx.execute(
             "INSERT INTO planning_starts (run_id, started_unix_ms, resumed) VALUES (?1, ?2, ?3)",
             params![run_id, now, resumed],
@@ -71,13 +65,28 @@ impl HarvestLog {
         })?;
         tx.commit().map_err(e)?;
         let memory = self.load_memory(run_id)?;
+        let unsettled = self.unsettled_attempts()?;
         Ok(Session {
             run_id,
             resumed,
             epoch,
             memory,
-            closed_unfinished,
+            unsettled,
         })
+    }
+
+    /// Attempts of any run whose outcome is not known: in flight when the last planning process
+    /// died (NULL), or settled as `unknown`.
+    pub fn unsettled_attempts(&self) -> Result<Vec<AttemptRecord>, LogError> {
+        let mut out = Vec::new();
+        for r in self.runs()? {
+            out.extend(
+                self.attempts(r.run_id)?
+                    .into_iter()
+                    .filter(|a| a.outcome.is_none() || a.outcome.as_deref() == Some("unknown")),
+            );
+        }
+        Ok(out)
     }
 
     /// The frozen targets, interrupted attempts and attempt count of a run.
@@ -272,7 +281,7 @@ mod tests {
     use std::io::{BufRead, BufReader};
 
     #[test]
-    fn freezes_and_retry_counts_survive_a_restart_and_open_attempts_are_closed() {
+    fn freezes_and_retry_counts_survive_a_restart_and_open_attempts_are_handed_back() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("h.sqlite");
         let mut log = HarvestLog::open(&path).unwrap();
@@ -313,18 +322,31 @@ mod tests {
         assert!(s2.resumed);
         assert_eq!(s2.run_id, s1.run_id);
         assert!(s2.epoch > s1.epoch);
-        assert_eq!(s2.closed_unfinished, 1);
+        // The pick in flight is not guessed at: it is handed back, open, to be settled from
+        // hwio's journal.
+        let open: Vec<u64> = s2.unsettled.iter().map(|a| a.request_id).collect();
+        assert_eq!(open, vec![epoch | 3]);
         assert_eq!(s2.memory.attempts, 3);
         let ids: Vec<u64> = s2.memory.frozen.iter().map(|f| f.track_id).collect();
         assert_eq!(ids, vec![10, 99]);
-        assert_eq!(
-            s2.memory.interrupted.len(),
-            2,
-            "the aborted and the interrupted one"
-        );
+        assert_eq!(s2.memory.interrupted.len(), 1, "the aborted one");
         let attempts = log.attempts(s2.run_id).unwrap();
-        assert_eq!(attempts[2].outcome.as_deref(), Some("aborted"));
-        assert_eq!(attempts[2].reason.as_deref(), Some(INTERRUPTED_BY_RESTART));
+        assert_eq!(attempts[2].outcome, None);
+        // Settled as unknown it stays unsettled (a later journal read may still tell), frozen.
+        log.record_outcome(
+            s2.run_id,
+            &settlement(&c, PickOutcome::Unknown, Some(FreezeReason::PossiblyPicked)),
+        )
+        .unwrap();
+        assert_eq!(log.unsettled_attempts().unwrap().len(), 1);
+        assert_eq!(log.frozen(s2.run_id).unwrap().last().map(|f| f.reason.as_str()), Some("possibly_picked"));
+        log.record_outcome(
+            s2.run_id,
+            &settlement(&c, PickOutcome::Success, Some(FreezeReason::Picked)),
+        )
+        .unwrap();
+        assert!(log.unsettled_attempts().unwrap().is_empty());
+        assert_eq!(log.attempts(s2.run_id).unwrap()[2].outcome.as_deref(), Some("success"));
         assert_eq!(attempts[0].phase_ms, [Some(1.5); PICK_PHASES_TIMED]);
         assert_eq!(attempts[0].request_id, epoch | 1);
         assert_eq!(log.run(s2.run_id).unwrap().planning_starts, 2);

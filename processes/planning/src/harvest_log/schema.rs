@@ -4,7 +4,7 @@
 use super::*;
 
 /// The schema version this build writes.
-pub const SCHEMA_VERSION: i64 = 1;
+pub const SCHEMA_VERSION: i64 = 2;
 
 /// Migration `i` takes the schema from version `i` to `i + 1`.
 const MIGRATIONS: [&str; SCHEMA_VERSION as usize] = [r#"
@@ -62,6 +62,58 @@ CREATE TABLE frozen_targets (
     attempt_id     INTEGER REFERENCES attempts(attempt_id),
     frozen_unix_ms INTEGER NOT NULL
 );
+CREATE INDEX frozen_by_run ON frozen_targets(run_id);
+"#,
+// Version 2: the outcome `unknown` (nobody knows how the pick ended) and its freeze reason
+// `possibly_picked`. SQLite cannot change a CHECK constraint: both tables are rebuilt (foreign
+// keys are off around migrations, see `migrate`).
+r#"
+CREATE TABLE attempts_v2 (
+    attempt_id            INTEGER PRIMARY KEY AUTOINCREMENT,
+    run_id                INTEGER NOT NULL REFERENCES runs(run_id),
+    request_id            INTEGER NOT NULL UNIQUE,
+    track_id              INTEGER NOT NULL,
+    order_index           INTEGER NOT NULL,
+    target_x_mm           REAL NOT NULL,
+    target_y_mm           REAL NOT NULL,
+    target_z_mm           REAL NOT NULL,
+    camera_x_mm           REAL NOT NULL,
+    camera_y_mm           REAL NOT NULL,
+    camera_z_mm           REAL NOT NULL,
+    candidate_count       INTEGER NOT NULL,
+    earlier_interruptions INTEGER NOT NULL,
+    requested_unix_ms     INTEGER NOT NULL,
+    finished_unix_ms      INTEGER,
+    outcome               TEXT CHECK (outcome IN ('success', 'failed', 'aborted', 'refused', 'unknown')),
+    reason                TEXT,
+    move_to_approach_ms   REAL,
+    opening_ms            REAL,
+    advance_ms            REAL,
+    cut_and_grip_ms       REAL,
+    retreat_ms            REAL,
+    move_to_unload_ms     REAL,
+    release_ms            REAL,
+    return_home_ms        REAL
+);
+INSERT INTO attempts_v2 SELECT * FROM attempts;
+DROP TABLE attempts;
+ALTER TABLE attempts_v2 RENAME TO attempts;
+CREATE INDEX attempts_by_run ON attempts(run_id, order_index);
+CREATE TABLE frozen_targets_v2 (
+    frozen_id      INTEGER PRIMARY KEY AUTOINCREMENT,
+    run_id         INTEGER NOT NULL REFERENCES runs(run_id),
+    track_id       INTEGER NOT NULL,
+    x_mm           REAL NOT NULL,
+    y_mm           REAL NOT NULL,
+    z_mm           REAL NOT NULL,
+    reason         TEXT NOT NULL
+                   CHECK (reason IN ('picked', 'failed', 'retries_exhausted', 'inherited', 'possibly_picked')),
+    attempt_id     INTEGER REFERENCES attempts(attempt_id),
+    frozen_unix_ms INTEGER NOT NULL
+);
+INSERT INTO frozen_targets_v2 SELECT * FROM frozen_targets;
+DROP TABLE frozen_targets;
+ALTER TABLE frozen_targets_v2 RENAME TO frozen_targets;
 CREATE INDEX frozen_by_run ON frozen_targets(run_id);
 "#];
 
@@ -156,11 +208,29 @@ impl HarvestLog {
         }
         let path = &self.path;
         let e = sql_error(path);
+        if found == SCHEMA_VERSION {
+            return Ok(());
+        }
+        // A table rebuild drops a table other tables reference: foreign keys are off meanwhile
+        // (the pragma is a no-op inside a transaction) and checked afterwards.
+        self.conn.pragma_update(None, "foreign_keys", false).map_err(e)?;
         for v in found..SCHEMA_VERSION {
             let tx = self.conn.transaction().map_err(e)?;
             tx.execute_batch(MIGRATIONS[v as usize]).map_err(e)?;
             tx.pragma_update(None, "user_version", v + 1).map_err(e)?;
             tx.commit().map_err(e)?;
+        }
+        self.conn.pragma_update(None, "foreign_keys", true).map_err(e)?;
+        let broken: i64 = self
+            .conn
+            .query_row("SELECT COUNT(*) FROM pragma_foreign_key_check", [], |r| r.get(0))
+            .map_err(e)?;
+        if broken > 0 {
+            return Err(LogError::BadValue {
+                path: path.clone(),
+                column: "foreign keys after migration",
+                value: format!("{broken} broken reference(s)"),
+            });
         }
         Ok(())
     }

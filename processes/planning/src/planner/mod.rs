@@ -444,7 +444,8 @@ impl Planner {
     }
 
     /// Checks the outstanding pick against its deadline; a pick without a result in time is
-    /// settled as aborted (hwio died or the response was lost).
+    /// settled as `unknown` (the driver looks in hwio's pick journal first: this is for a pick
+    /// nobody can tell about), and its spot is frozen as possibly picked.
     pub fn on_tick(&mut self, now_ns: u64) -> Option<Settlement> {
         let PlannerState::PickOutstanding { request, sent_ns } = self.state else {
             return None;
@@ -459,7 +460,7 @@ impl Planner {
         );
         Some(self.settle(
             request,
-            PickOutcome::Aborted,
+            PickOutcome::Unknown,
             reason,
             [0; PICK_PHASES_TIMED],
             now_ns,
@@ -474,12 +475,54 @@ impl Planner {
         phase_duration_ns: [u64; PICK_PHASES_TIMED],
         now_ns: u64,
     ) -> Settlement {
-        let (request_id, track_id, target_mm) =
-            (request.request_id, request.track_id, request.target_base_mm);
+        let s = self.settlement(
+            request.request_id,
+            request.track_id,
+            request.target_base_mm,
+            outcome,
+            reason,
+            phase_duration_ns,
+        );
+        self.state = PlannerState::AwaitingCommit {
+            request_id: request.request_id,
+        };
+        self.frames_after_ns = self.frames_after_ns.max(now_ns);
+        s
+    }
+
+    /// Settles an attempt an earlier planning process left open (its end read from hwio's
+    /// pick journal): the same freeze and retry rules as a result, without touching the pick
+    /// state (this planner never sent it). Its frames rule: nothing captured before `now_ns`
+    /// is used, as after any outcome.
+    pub fn settle_earlier(
+        &mut self,
+        request_id: u64,
+        track_id: u64,
+        target_mm: [f64; 3],
+        outcome: PickOutcome,
+        reason: String,
+        phase_duration_ns: [u64; PICK_PHASES_TIMED],
+        now_ns: u64,
+    ) -> Settlement {
+        self.frames_after_ns = self.frames_after_ns.max(now_ns);
+        self.settlement(request_id, track_id, target_mm, outcome, reason, phase_duration_ns)
+    }
+
+    fn settlement(
+        &mut self,
+        request_id: u64,
+        track_id: u64,
+        target_mm: [f64; 3],
+        outcome: PickOutcome,
+        reason: String,
+        phase_duration_ns: [u64; PICK_PHASES_TIMED],
+    ) -> Settlement {
         let mut interruptions = self.retries.interrupted(track_id, &target_mm);
         let freeze_reason = match outcome {
             PickOutcome::Success => Some(FreezeReason::Picked),
             PickOutcome::Failed => Some(FreezeReason::Failed),
+            // The fruit may be gone: never reached for again.
+            PickOutcome::Unknown => Some(FreezeReason::PossiblyPicked),
             PickOutcome::Aborted | PickOutcome::Refused => {
                 interruptions = self.retries.record(track_id, &target_mm);
                 (interruptions > self.settings.aborted_retries).then_some(FreezeReason::RetriesExhausted)
@@ -493,8 +536,6 @@ impl Planner {
         if let Some(f) = freeze {
             self.frozen.freeze(f);
         }
-        self.state = PlannerState::AwaitingCommit { request_id };
-        self.frames_after_ns = self.frames_after_ns.max(now_ns);
         Settlement {
             request_id,
             track_id,
@@ -738,12 +779,13 @@ mod tests {
     }
 
     #[test]
-    fn a_pick_without_result_times_out_as_aborted() {
+    fn a_pick_without_result_times_out_as_unknown_and_its_spot_is_frozen() {
         let mut h = Harness::new(settings());
         let p = h.expect_pick(&[track(1, [0.0, 0.0, 400.0], true)]);
         assert_eq!(h.planner.on_tick(h.now_ns + 1_000_000_000), None);
         let s = h.planner.on_tick(h.now_ns + 121_000_000_000).expect("timed out");
-        assert_eq!(s.outcome, PickOutcome::Aborted);
+        assert_eq!(s.outcome, PickOutcome::Unknown);
+        assert_eq!(s.freeze.map(|f| f.reason), Some(FreezeReason::PossiblyPicked));
         assert_eq!(s.request_id, p.request.request_id);
         assert!(s.reason.contains("120000 ms"), "{}", s.reason);
         // A late result is refused: the attempt is already settled.
