@@ -1,5 +1,7 @@
-//! One supervised stage process: spawned in its own process group, killed with the supervisor
-//! (PR_SET_PDEATHSIG), its output prefixed with the stage name.
+//! One supervised stage process: spawned in its own process group, ended with the supervisor
+//! (PR_SET_PDEATHSIG), its output prefixed with the stage name. hwio gets SIGTERM, which it
+//! handles by stopping the arm and the jaws before it exits (whatever ended the supervisor:
+//! SIGKILL, the OOM killer, a panic); every other stage gets SIGKILL.
 
 use nix::sys::signal::{killpg, Signal};
 use nix::unistd::Pid;
@@ -51,9 +53,14 @@ impl StageChild {
             cmd.env_remove(var);
         }
         // SAFETY: pre_exec runs in the forked child before exec; prctl is async-signal-safe.
+        let death_signal = if stage == "hwio" {
+            Signal::SIGTERM
+        } else {
+            Signal::SIGKILL
+        };
         unsafe {
-            cmd.pre_exec(|| {
-                nix::sys::prctl::set_pdeathsig(Signal::SIGKILL).map_err(std::io::Error::from)?;
+            cmd.pre_exec(move || {
+                nix::sys::prctl::set_pdeathsig(death_signal).map_err(std::io::Error::from)?;
                 // The parent may have died between fork and prctl: then nobody would kill us.
                 if nix::unistd::getppid() == Pid::from_raw(1) {
                     return Err(std::io::Error::other("supervisor died during spawn"));

@@ -383,3 +383,86 @@ fn hardware_that_disappears_and_returns_is_survived() {
     );
     assert!(run.stop_with(Signal::SIGTERM).success());
 }
+
+/// Issue 17: `kill -9` of the supervisor itself mid-motion. hwio learns of it (its
+/// PR_SET_PDEATHSIG is SIGTERM) and sends StopMotion and the end-effector STOP before it exits;
+/// the controller (owned by this test, outliving the robot's processes as a real one does)
+/// receives the stop. The next `pepper run` (what systemd's restart does) finds the arm where
+/// it stopped and the pick open in hwio's journal, says so, and brings the arm home at the
+/// recovery speed with nobody sending a Resume.
+#[test]
+fn a_sigkilled_supervisor_has_the_arm_stopped_and_the_next_start_brings_it_home() {
+    use pepper_hwio::journal::JournalView;
+    use pepper_shared_types::ipc::{create_named_node, MessageSubscriber, RequestClient};
+    use pepper_shared_types::{ArmState, PickRequest, PickResult, ARM_FLAG_MOVING};
+    let (ctl, board) = real_hardware();
+    let ns = unique_namespace("supkill");
+    let dir = fresh_temp_dir("supkill");
+    let toml = hardware_config(
+        &ns,
+        (ctl.rpc_port(), ctl.state_port()),
+        board.device_path(),
+        "call_timeout_ms = 2000",
+        &dir.join("harvest.sqlite"),
+    );
+    let cfg = write_config_in(&dir, &toml);
+    let journal = pepper_config::load(&cfg).expect("config").pick_journal_path();
+    let mut stops = Vec::new();
+    for round in 0..2 {
+        let mut run = Spawned::pepper_run(&cfg);
+        run.wait_until_healthy(3);
+        run.seen_or_wait_for("hwio ready", "ready for picks");
+        if round > 0 {
+            // The start after the kill: the arm was found away from home and brought back.
+            run.seen_or_wait_for("hwio's take-over", "on start:");
+            run.seen_or_wait_for("the arm home", "back at the initial pose");
+        }
+        let hwio_pid = run.latest_pid("hwio");
+        // We play planning's part: one pick, and the supervisor dies while the arm moves.
+        let node = create_named_node(&format!("supkilltest{round}")).expect("node");
+        let client = RequestClient::<PickRequest, PickResult>::new(&node, &pepper_shared_types::pick(&ns))
+            .expect("pick client");
+        let arm = MessageSubscriber::<ArmState>::new(&node, &pepper_shared_types::arm_state(&ns)).expect("arm");
+        let request = PickRequest {
+            requested_time_ns: pepper_shared_types::time::monotonic_ns(),
+            ..pick_request(0xdead_0001 + round, 1, FRUIT_A)
+        };
+        let _pending = client.send(&request).expect("send pick");
+        wait_until("the arm moving for the pick", 2, || {
+            arm.receive()
+                .ok()
+                .flatten()
+                .is_some_and(|a| a.flags & ARM_FLAG_MOVING != 0 && a.pick_request_id == request.request_id)
+        });
+        let killed = Instant::now();
+        kill_pid(run.pid(), Signal::SIGKILL);
+        let at = wait_stop(&ctl, &mut run, killed, "StopMotion after the supervisor died");
+        stops.push(at.duration_since(killed));
+        // hwio exits after its stop (no orphan holds the controller).
+        wait_until("hwio to exit", 20, || {
+            !Path::new(&format!("/proc/{hwio_pid}")).exists()
+                || std::fs::read_to_string(format!("/proc/{hwio_pid}/stat")).is_ok_and(|s| s.contains(") Z "))
+        });
+        let view = JournalView::read(&journal).expect("journal");
+        assert!(
+            view.get(request.request_id).is_some_and(|p| p.finished.is_none()),
+            "the interrupted pick stays open in the journal for the next start"
+        );
+        drop(run);
+    }
+    let mut run = Spawned::pepper_run(&cfg);
+    run.wait_until_healthy(3);
+    run.seen_or_wait_for("hwio's take-over", "on start:");
+    run.seen_or_wait_for("the arm home", "back at the initial pose");
+    let view = JournalView::read(&journal).expect("journal");
+    assert!(view.open_picks().is_empty(), "every pick finished: {:?}", view.open_picks());
+    let (p50, p99, max) = percentiles_ms(&stops);
+    eprintln!(
+        "supervisor SIGKILL -> StopMotion at the controller (by hwio): n {} p50 {p50:.1} ms p99 {p99:.1} ms max {max:.1} ms",
+        stops.len()
+    );
+    for d in &stops {
+        assert!(*d < Duration::from_secs(5), "a stop took {d:?}");
+    }
+    assert!(run.stop_with(Signal::SIGTERM).success());
+}
