@@ -98,7 +98,10 @@ impl Config {
     pub fn pick_journal_path(&self) -> PathBuf {
         match &self.arm.pick_journal_path {
             Some(p) => p.clone(),
-            None => self.planning.harvest_log_path.with_file_name("pick-journal.jsonl"),
+            None => self
+                .planning
+                .harvest_log_path
+                .with_file_name("pick-journal.jsonl"),
         }
     }
 

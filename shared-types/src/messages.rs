@@ -887,7 +887,11 @@ mod tests {
         res.outcome = 9;
         assert_eq!(res.validate(), Err(RejectReason::UnknownEnumValue));
         res.outcome = PickOutcome::Unknown as u32;
-        assert_eq!(res.validate(), Err(RejectReason::UnknownEnumValue), "never an answer");
+        assert_eq!(
+            res.validate(),
+            Err(RejectReason::UnknownEnumValue),
+            "never an answer"
+        );
         res.outcome = PickOutcome::Aborted as u32;
         assert_eq!(res.validate(), Ok(()));
     }

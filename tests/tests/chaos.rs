@@ -194,9 +194,15 @@ fn chaos_during_a_real_harvest_loses_nothing_and_the_field_is_finished() {
     for run in log.runs().expect("runs") {
         for a in log.attempts(run.run_id).expect("attempts") {
             successes += usize::from(a.outcome.as_deref() == Some("success"));
-            assert!(a.outcome.is_some(), "an attempt left open after the clean stop: {a:?}");
+            assert!(
+                a.outcome.is_some(),
+                "an attempt left open after the clean stop: {a:?}"
+            );
         }
     }
-    assert_eq!(n, successes, "fruit taken off the plant (the field's events) == successes in the log");
+    assert_eq!(
+        n, successes,
+        "fruit taken off the plant (the field's events) == successes in the log"
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }

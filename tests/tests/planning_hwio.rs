@@ -227,7 +227,10 @@ fn assert_count_matches_the_field(setup: &Setup) -> Vec<pepper_planning::harvest
         .map(|j| j.fruit_id)
         .collect();
     off_the_plant.sort_unstable();
-    assert_eq!(picked, off_the_plant, "log successes == fruit taken off the plant: {attempts:?}");
+    assert_eq!(
+        picked, off_the_plant,
+        "log successes == fruit taken off the plant: {attempts:?}"
+    );
     assert_eq!(picked, vec![1, 2, 3], "every fruit, each once: {attempts:?}");
     assert!(
         attempts.iter().all(|a| a.outcome.is_some()),
@@ -262,7 +265,10 @@ fn a_planning_killed_before_it_commits_finds_the_success_in_hwios_journal() {
     {
         let log = HarvestLog::open_read_only(&setup.db).expect("log");
         let attempts = log.attempts(1).expect("attempts");
-        let open = attempts.iter().find(|a| a.request_id == id).expect("logged before sent");
+        let open = attempts
+            .iter()
+            .find(|a| a.request_id == id)
+            .expect("logged before sent");
         assert_eq!(open.outcome, None, "planning died before the commit");
     }
     let mut planning = setup.spawn("pepper-planning", "resumed run 1");
@@ -271,7 +277,11 @@ fn a_planning_killed_before_it_commits_finds_the_success_in_hwios_journal() {
     });
     assert!(wait_complete(&setup.db), "the run did not complete");
     let attempts = assert_count_matches_the_field(&setup);
-    assert_eq!(attempts.len(), 3, "no second attempt at the fruit in the jaws: {attempts:?}");
+    assert_eq!(
+        attempts.len(),
+        3,
+        "no second attempt at the fruit in the jaws: {attempts:?}"
+    );
     let settled = attempts.iter().find(|a| a.request_id == id).expect("attempt");
     assert!(
         settled.phase_ms.iter().all(|p| p.is_some_and(|ms| ms > 0.0)),

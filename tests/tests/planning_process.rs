@@ -326,7 +326,12 @@ fn picks_depth_first_one_at_a_time_and_survives_sigkill() {
                 }
                 // hwio's end of the pick, which planning never heard.
                 journal
-                    .finished(req.request_id, PickOutcome::Aborted, CAME_HOME_EMPTY, [0; PICK_PHASES_TIMED])
+                    .finished(
+                        req.request_id,
+                        PickOutcome::Aborted,
+                        CAME_HOME_EMPTY,
+                        [0; PICK_PHASES_TIMED],
+                    )
                     .expect("journal");
                 let line;
                 (planning, line) = spawn_planning(&config);
@@ -349,7 +354,11 @@ fn picks_depth_first_one_at_a_time_and_survives_sigkill() {
         .iter()
         .find(|a| a.0 == killed.request_id)
         .expect("the killed pick");
-    assert_eq!(row.2.as_deref(), Some(CAME_HOME_EMPTY), "settled from the journal");
+    assert_eq!(
+        row.2.as_deref(),
+        Some(CAME_HOME_EMPTY),
+        "settled from the journal"
+    );
     assert_eq!(
         std::fs::metadata(&db).expect("db").permissions().mode() & 0o777,
         0o600,

@@ -422,7 +422,8 @@ fn a_sigkilled_supervisor_has_the_arm_stopped_and_the_next_start_brings_it_home(
         let node = create_named_node(&format!("supkilltest{round}")).expect("node");
         let client = RequestClient::<PickRequest, PickResult>::new(&node, &pepper_shared_types::pick(&ns))
             .expect("pick client");
-        let arm = MessageSubscriber::<ArmState>::new(&node, &pepper_shared_types::arm_state(&ns)).expect("arm");
+        let arm =
+            MessageSubscriber::<ArmState>::new(&node, &pepper_shared_types::arm_state(&ns)).expect("arm");
         let request = PickRequest {
             requested_time_ns: pepper_shared_types::time::monotonic_ns(),
             ..pick_request(0xdead_0001 + round, 1, FRUIT_A)
@@ -455,7 +456,11 @@ fn a_sigkilled_supervisor_has_the_arm_stopped_and_the_next_start_brings_it_home(
     run.seen_or_wait_for("hwio's take-over", "on start:");
     run.seen_or_wait_for("the arm home", "back at the initial pose");
     let view = JournalView::read(&journal).expect("journal");
-    assert!(view.open_picks().is_empty(), "every pick finished: {:?}", view.open_picks());
+    assert!(
+        view.open_picks().is_empty(),
+        "every pick finished: {:?}",
+        view.open_picks()
+    );
     let (p50, p99, max) = percentiles_ms(&stops);
     eprintln!(
         "supervisor SIGKILL -> StopMotion at the controller (by hwio): n {} p50 {p50:.1} ms p99 {p99:.1} ms max {max:.1} ms",

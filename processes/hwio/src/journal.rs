@@ -276,7 +276,10 @@ fn open_append(path: &Path) -> std::io::Result<File> {
     use std::os::unix::fs::{DirBuilderExt, OpenOptionsExt};
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
         if !dir.exists() {
-            std::fs::DirBuilder::new().recursive(true).mode(0o700).create(dir)?;
+            std::fs::DirBuilder::new()
+                .recursive(true)
+                .mode(0o700)
+                .create(dir)?;
         }
     }
     OpenOptions::new()
@@ -311,7 +314,12 @@ impl PickJournal {
         self.file.sync_data()
     }
 
-    pub fn accepted(&mut self, request_id: u64, track_id: u64, target_base_mm: [f64; 3]) -> std::io::Result<()> {
+    pub fn accepted(
+        &mut self,
+        request_id: u64,
+        track_id: u64,
+        target_base_mm: [f64; 3],
+    ) -> std::io::Result<()> {
         self.append(&JournalEntry::Accepted {
             request_id,
             track_id,
@@ -399,7 +407,11 @@ mod tests {
     use super::*;
 
     fn dir() -> PathBuf {
-        let d = std::env::temp_dir().join(format!("pepper-journal-{}-{:?}", std::process::id(), std::thread::current().id()));
+        let d = std::env::temp_dir().join(format!(
+            "pepper-journal-{}-{:?}",
+            std::process::id(),
+            std::thread::current().id()
+        ));
         let _ = std::fs::remove_dir_all(&d);
         std::fs::create_dir_all(&d).unwrap();
         d
@@ -429,11 +441,17 @@ mod tests {
         let p = v.get(7).unwrap();
         assert!(p.released && !p.holding);
         let f = p.finished.as_ref().unwrap();
-        assert_eq!((f.outcome, f.reason.as_str()), (PickOutcome::Success, "in the basket"));
+        assert_eq!(
+            (f.outcome, f.reason.as_str()),
+            (PickOutcome::Success, "in the basket")
+        );
         assert_eq!(v.open_picks().len(), 1);
         assert_eq!(v.bad_lines, 0);
         use std::os::unix::fs::PermissionsExt;
-        assert_eq!(std::fs::metadata(&path).unwrap().permissions().mode() & 0o777, 0o600);
+        assert_eq!(
+            std::fs::metadata(&path).unwrap().permissions().mode() & 0o777,
+            0o600
+        );
         let _ = std::fs::remove_dir_all(&d);
     }
 
@@ -458,7 +476,10 @@ mod tests {
         text.extend(b"not json\n{\"event\":\"phase\",\"request_id\":99,\"phase\":\"advance\"}\n");
         text.extend(b"{\"event\":\"finished\",\"request_id\":1,\"outc");
         let v = JournalView::parse(&text);
-        assert_eq!(v.bad_lines, 2, "garbage and an orphan; the torn tail is not counted");
+        assert_eq!(
+            v.bad_lines, 2,
+            "garbage and an orphan; the torn tail is not counted"
+        );
         let p = v.get(1).unwrap();
         assert_eq!(p.last_phase, Some(PickPhase::Advance));
         assert!(p.finished.is_none(), "the torn end does not count");
@@ -474,7 +495,8 @@ mod tests {
         j.accepted(1, 1, [0.0; 3]).unwrap();
         for id in 2..(KEEP_FINISHED as u64 + 12) {
             j.accepted(id, id, [0.0; 3]).unwrap();
-            j.finished(id, PickOutcome::Failed, "x", [0; PICK_PHASES_TIMED]).unwrap();
+            j.finished(id, PickOutcome::Failed, "x", [0; PICK_PHASES_TIMED])
+                .unwrap();
         }
         drop(j);
         compact(&path).unwrap();

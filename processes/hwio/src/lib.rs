@@ -3,8 +3,8 @@
 pub mod cli;
 pub mod effector;
 pub mod fr5;
-pub mod journal;
 pub mod http;
+pub mod journal;
 pub mod pick;
 pub mod recovery;
 pub mod rpc;

@@ -290,7 +290,11 @@ impl PickReport {
 
     /// The last phase that began (the safe stop aside).
     pub fn last_phase(&self) -> Option<PickPhase> {
-        self.phases.iter().rev().copied().find(|p| *p != PickPhase::SafeStop)
+        self.phases
+            .iter()
+            .rev()
+            .copied()
+            .find(|p| *p != PickPhase::SafeStop)
     }
 
     /// Whether the jaws may hold this pick's fruit: it was gripped and not released, or the
@@ -456,9 +460,9 @@ impl PickCycle {
     ) -> Result<bool, Stop> {
         let scale = self.settings.time_scale;
         let timed = |rep: &mut PickReport,
-                         phase: PickPhase,
-                         on_step: &mut dyn FnMut(CycleStep),
-                         f: &mut dyn FnMut() -> Result<(), Stop>| {
+                     phase: PickPhase,
+                     on_step: &mut dyn FnMut(CycleStep),
+                     f: &mut dyn FnMut() -> Result<(), Stop>| {
             on_step(CycleStep::Phase(phase));
             rep.phases.push(phase);
             let t0 = Instant::now();

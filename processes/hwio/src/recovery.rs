@@ -85,7 +85,11 @@ fn phase_in_canopy(p: Option<PickPhase>) -> bool {
 }
 
 /// Looks at the arm and the board without moving anything.
-pub fn look(geometry: &PickGeometry, arm: &mut dyn ArmPort, gripper: &mut dyn GripperPort) -> Result<Found, String> {
+pub fn look(
+    geometry: &PickGeometry,
+    arm: &mut dyn ArmPort,
+    gripper: &mut dyn GripperPort,
+) -> Result<Found, String> {
     let pose = arm.tcp_pose().map_err(|e| format!("arm pose: {e}"))?;
     let board = gripper
         .status()
@@ -190,7 +194,15 @@ pub fn recover(
     if holding {
         log::info!("recovery: a fruit is in the jaws: depositing it in the basket");
         on_step(CycleStep::Phase(PickPhase::MoveToUnload));
-        go(geometry, s, arm, false, &geometry.unload_pose(), "to the unload point", abort)?;
+        go(
+            geometry,
+            s,
+            arm,
+            false,
+            &geometry.unload_pose(),
+            "to the unload point",
+            abort,
+        )?;
         on_step(CycleStep::Phase(PickPhase::Release));
         gripper.release(abort).map_err(eff)?;
         deposited = true;
@@ -425,7 +437,13 @@ mod tests {
         assert_eq!(arm.moves.len(), 1);
         // No pick on record and nothing held: straight home.
         let (r, arm, _, _) = run(g.unload_pose(), BoardState::Open, false, None);
-        assert_eq!(r.unwrap(), Recovered { outcome: None, deposited: false });
+        assert_eq!(
+            r.unwrap(),
+            Recovered {
+                outcome: None,
+                deposited: false
+            }
+        );
         assert_eq!(arm.moves.len(), 1);
         // No pick on record but a fruit in the jaws: deposited all the same.
         let (r, arm, _, _) = run(g.unload_pose(), BoardState::Holding, true, None);

@@ -102,7 +102,10 @@ pub enum Event {
     },
     /// A stop interrupted the pick with its fruit possibly in the jaws: it stays open and is
     /// answered when the recovery after the next Resume has deposited the fruit.
-    PickHeld { request_id: u64, why: String },
+    PickHeld {
+        request_id: u64,
+        why: String,
+    },
     /// The safe stop was sent (arm StopMotion, board STOP).
     Stopped(Result<(), String>),
     /// Back at the initial pose after a resume.
@@ -695,9 +698,9 @@ impl Worker {
             for p in older {
                 // Only the latest pick can have its fruit in the jaws.
                 let why = "interrupted; a later pick began after it";
-                if let Err(e) = self
-                    .journal
-                    .finished(p.request_id, PickOutcome::Aborted, why, [0; PICK_PHASES_TIMED])
+                if let Err(e) =
+                    self.journal
+                        .finished(p.request_id, PickOutcome::Aborted, why, [0; PICK_PHASES_TIMED])
                 {
                     log::error!("pick journal {}: {e}", path.display());
                 }

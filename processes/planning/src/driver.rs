@@ -773,14 +773,19 @@ mod tests {
         let ev = rig.frames_until_settled(&FRUITS, 400);
         assert!(!ev.iter().any(|e| matches!(e, DriverEvent::Settled(_))), "{ev:?}");
         assert!(
-            ev.iter().any(|e| matches!(e, DriverEvent::AwaitingJournal { request_id, why }
+            ev.iter()
+                .any(|e| matches!(e, DriverEvent::AwaitingJournal { request_id, why }
                 if *request_id == req.request_id && why.contains("holding a fruit"))),
             "{ev:?}"
         );
         assert!(rig.driver.in_flight().is_some());
         // The next hwio deposits the fruit and journals the success.
         rig.link.servers = 1;
-        rig.journal_end(&req, PickOutcome::Success, "in the basket (recovered after: hwio restarted)");
+        rig.journal_end(
+            &req,
+            PickOutcome::Success,
+            "in the basket (recovered after: hwio restarted)",
+        );
         let ev = rig.frames_until_settled(&FRUITS, 10);
         assert!(
             ev.iter()
@@ -791,9 +796,17 @@ mod tests {
         assert!(rig.outcomes()[0].2.contains("recovered after"));
         let log = rig.driver.session().log();
         let a = &log.attempts(rig.driver.session().run_id()).unwrap()[0];
-        assert_eq!(a.phase_ms, [Some(2.0); PICK_PHASES_TIMED], "phase times from the journal");
+        assert_eq!(
+            a.phase_ms,
+            [Some(2.0); PICK_PHASES_TIMED],
+            "phase times from the journal"
+        );
         // The fruit is frozen: never requested again.
-        let on_plant: Vec<_> = FRUITS.iter().copied().filter(|(id, _)| *id != req.track_id).collect();
+        let on_plant: Vec<_> = FRUITS
+            .iter()
+            .copied()
+            .filter(|(id, _)| *id != req.track_id)
+            .collect();
         for _ in 0..100 {
             rig.frame(&on_plant);
             if let Some(r) = rig.driver.in_flight().copied() {
@@ -842,7 +855,11 @@ mod tests {
         for _ in 0..30 {
             rig.frame(&FRUITS);
         }
-        assert_eq!(rig.link.sent.len(), sent_before, "nothing new while the old pick is open");
+        assert_eq!(
+            rig.link.sent.len(),
+            sent_before,
+            "nothing new while the old pick is open"
+        );
         assert_eq!(rig.driver.open_earlier(), 1);
         rig.journal_end(&req, PickOutcome::Success, "in the basket");
         let ev = rig.frames_until_settled(&FRUITS, 10);

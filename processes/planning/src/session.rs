@@ -287,7 +287,13 @@ mod tests {
                     for a in session.info().unsettled.clone() {
                         let outcome = journal[&a.request_id];
                         session
-                            .settle_earlier(&a, outcome, "from the journal".into(), [0; PICK_PHASES_TIMED], now)
+                            .settle_earlier(
+                                &a,
+                                outcome,
+                                "from the journal".into(),
+                                [0; PICK_PHASES_TIMED],
+                                now,
+                            )
                             .unwrap();
                     }
                 }

@@ -65,8 +65,7 @@ pub fn verdict(
             },
             None => Verdict::Wait(format!(
                 "hwio is finishing it (last phase {}, the jaws {})",
-                p.last_phase
-                    .map_or("none yet", pepper_hwio::journal::phase_word),
+                p.last_phase.map_or("none yet", pepper_hwio::journal::phase_word),
                 if p.holding { "holding a fruit" } else { "empty" }
             )),
         },
@@ -146,7 +145,10 @@ mod tests {
             v => panic!("{v:?}"),
         }
         // ... and past the give-up time too: its end will come.
-        assert!(matches!(verdict(Ok(&j), 6, 10 * S, None, 1310 * S, 120 * S), Verdict::Wait(_)));
+        assert!(matches!(
+            verdict(Ok(&j), 6, 10 * S, None, 1310 * S, 120 * S),
+            Verdict::Wait(_)
+        ));
         // Not in the journal: refused once hwio was seen idle well after the loss, not before.
         let empty = JournalView::default();
         assert!(matches!(
@@ -163,12 +165,21 @@ mod tests {
         );
         assert!(matches!(
             verdict(Ok(&empty), 7, 10 * S, None, 200 * S, 120 * S),
-            Verdict::Settle { outcome: PickOutcome::Unknown, .. }
+            Verdict::Settle {
+                outcome: PickOutcome::Unknown,
+                ..
+            }
         ));
-        assert!(matches!(verdict(Err("EIO"), 7, 10 * S, Some(30 * S), 30 * S, 120 * S), Verdict::Wait(_)));
+        assert!(matches!(
+            verdict(Err("EIO"), 7, 10 * S, Some(30 * S), 30 * S, 120 * S),
+            Verdict::Wait(_)
+        ));
         assert!(matches!(
             verdict(Err("EIO"), 7, 10 * S, Some(30 * S), 300 * S, 120 * S),
-            Verdict::Settle { outcome: PickOutcome::Unknown, .. }
+            Verdict::Settle {
+                outcome: PickOutcome::Unknown,
+                ..
+            }
         ));
     }
 }

@@ -40,7 +40,6 @@ pub const PHASE_COLUMNS: [&str; PICK_PHASES_TIMED] = [
     "return_home_ms",
 ];
 
-
 /// Why the harvest log cannot be used.
 #[derive(Debug, thiserror::Error)]
 pub enum LogError {

@@ -339,14 +339,20 @@ mod tests {
         )
         .unwrap();
         assert_eq!(log.unsettled_attempts().unwrap().len(), 1);
-        assert_eq!(log.frozen(s2.run_id).unwrap().last().map(|f| f.reason.as_str()), Some("possibly_picked"));
+        assert_eq!(
+            log.frozen(s2.run_id).unwrap().last().map(|f| f.reason.as_str()),
+            Some("possibly_picked")
+        );
         log.record_outcome(
             s2.run_id,
             &settlement(&c, PickOutcome::Success, Some(FreezeReason::Picked)),
         )
         .unwrap();
         assert!(log.unsettled_attempts().unwrap().is_empty());
-        assert_eq!(log.attempts(s2.run_id).unwrap()[2].outcome.as_deref(), Some("success"));
+        assert_eq!(
+            log.attempts(s2.run_id).unwrap()[2].outcome.as_deref(),
+            Some("success")
+        );
         assert_eq!(attempts[0].phase_ms, [Some(1.5); PICK_PHASES_TIMED]);
         assert_eq!(attempts[0].request_id, epoch | 1);
         assert_eq!(log.run(s2.run_id).unwrap().planning_starts, 2);

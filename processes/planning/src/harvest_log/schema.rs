@@ -7,7 +7,8 @@ use super::*;
 pub const SCHEMA_VERSION: i64 = 2;
 
 /// Migration `i` takes the schema from version `i` to `i + 1`.
-const MIGRATIONS: [&str; SCHEMA_VERSION as usize] = [r#"
+const MIGRATIONS: [&str; SCHEMA_VERSION as usize] = [
+    r#"
 CREATE TABLE runs (
     run_id          INTEGER PRIMARY KEY AUTOINCREMENT,
     started_unix_ms INTEGER NOT NULL,
@@ -64,10 +65,10 @@ CREATE TABLE frozen_targets (
 );
 CREATE INDEX frozen_by_run ON frozen_targets(run_id);
 "#,
-// Version 2: the outcome `unknown` (nobody knows how the pick ended) and its freeze reason
-// `possibly_picked`. SQLite cannot change a CHECK constraint: both tables are rebuilt (foreign
-// keys are off around migrations, see `migrate`).
-r#"
+    // Version 2: the outcome `unknown` (nobody knows how the pick ended) and its freeze reason
+    // `possibly_picked`. SQLite cannot change a CHECK constraint: both tables are rebuilt (foreign
+    // keys are off around migrations, see `migrate`).
+    r#"
 CREATE TABLE attempts_v2 (
     attempt_id            INTEGER PRIMARY KEY AUTOINCREMENT,
     run_id                INTEGER NOT NULL REFERENCES runs(run_id),
@@ -115,7 +116,8 @@ INSERT INTO frozen_targets_v2 SELECT * FROM frozen_targets;
 DROP TABLE frozen_targets;
 ALTER TABLE frozen_targets_v2 RENAME TO frozen_targets;
 CREATE INDEX frozen_by_run ON frozen_targets(run_id);
-"#];
+"#,
+];
 
 impl HarvestLog {
     /// Opens (creating owner-only if needed) and migrates the log for writing.

@@ -505,7 +505,14 @@ impl Planner {
         now_ns: u64,
     ) -> Settlement {
         self.frames_after_ns = self.frames_after_ns.max(now_ns);
-        self.settlement(request_id, track_id, target_mm, outcome, reason, phase_duration_ns)
+        self.settlement(
+            request_id,
+            track_id,
+            target_mm,
+            outcome,
+            reason,
+            phase_duration_ns,
+        )
     }
 
     fn settlement(
