@@ -14,8 +14,8 @@ use pepper_shared_types::time::monotonic_ns;
 use pepper_shared_types::*;
 use pepper_sim::emulators::{EmulatorRig, HarvestPhysics, Junction};
 use pepper_test_fixture::{
-    fresh_temp_dir, junction, loopback_arm_toml, start_emulators, text_between, unique_namespace,
-    write_config_in, EmulatorSetup, Spawned, GENEROUS,
+    fresh_temp_dir, junction, loopback_arm_toml, start_emulators, unique_namespace, write_config_in,
+    EmulatorSetup, Spawned, GENEROUS,
 };
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;

@@ -388,7 +388,7 @@ fn picks_depth_first_one_at_a_time_and_survives_sigkill() {
 }
 
 #[test]
-fn a_missing_or_lost_hwio_server_holds_picking_and_aborts_the_lost_pick() {
+fn a_missing_or_lost_hwio_server_holds_picking_and_the_lost_pick_is_settled_from_the_journal() {
     let ns = unique_namespace("planlost");
     let (config, db) = config("planlost", &ns);
     let fruits = [
@@ -418,10 +418,30 @@ fn a_missing_or_lost_hwio_server_holds_picking_and_aborts_the_lost_pick() {
     let first = receive(&server);
     let req = *first.payload();
     assert_eq!(fruits[fruit_of(&fruits, &req)].name, 'A');
-    // The server goes away mid-pick without answering.
+    // Like hwio, the test journals the pick it took (planning created the directory).
+    let mut journal = PickJournal::open(&db.with_file_name("pick-journal.jsonl")).expect("journal");
+    journal
+        .accepted(req.request_id, req.track_id, req.target_base_mm)
+        .expect("journal");
+    // The server goes away mid-pick without answering: planning waits for the journal.
     drop(first);
     drop(server);
-    planning.wait_for_text("the lost pick", "aborted (hwio pick server went away");
+    planning.wait_for_text(
+        "the wait on the journal",
+        "its end is read from hwio's pick journal",
+    );
+    journal
+        .finished(
+            req.request_id,
+            PickOutcome::Aborted,
+            CAME_HOME_EMPTY,
+            [0; PICK_PHASES_TIMED],
+        )
+        .expect("journal");
+    planning.wait_for("the lost pick settled", GENEROUS, |l| {
+        l.contains(&format!("pick {:#x} ", req.request_id))
+            && l.contains(&format!("aborted ({CAME_HOME_EMPTY})"))
+    });
     planning.wait_for_text("the missing server line", "no hwio pick server");
     // It comes back: the next fruit, never the lost one again (no retries configured).
     let server = RequestServer::<PickRequest, PickResult>::new(&node, &pick(&ns)).expect("server");

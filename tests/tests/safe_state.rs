@@ -413,8 +413,9 @@ fn a_sigkilled_supervisor_has_the_arm_stopped_and_the_next_start_brings_it_home(
         run.wait_until_healthy(3);
         run.seen_or_wait_for("hwio ready", "ready for picks");
         if round > 0 {
-            // The start after the kill: the arm was found away from home and brought back.
+            // The start after the kill: the arm was found in the canopy and brought back.
             run.seen_or_wait_for("hwio's take-over", "on start:");
+            run.seen_or_wait_for("the way out", "backing out along the approach axis");
             run.seen_or_wait_for("the arm home", "back at the initial pose");
         }
         let hwio_pid = run.latest_pid("hwio");
@@ -429,21 +430,28 @@ fn a_sigkilled_supervisor_has_the_arm_stopped_and_the_next_start_brings_it_home(
             ..pick_request(0xdead_0001 + round, 1, FRUIT_A)
         };
         let _pending = client.send(&request).expect("send pick");
-        wait_until("the arm moving for the pick", 2, || {
-            arm.receive()
-                .ok()
-                .flatten()
-                .is_some_and(|a| a.flags & ARM_FLAG_MOVING != 0 && a.pick_request_id == request.request_id)
+        // Mid-motion in the canopy (the linear advance to the junction), far from home.
+        wait_until("the arm advancing to the fruit", 2, || {
+            arm.receive().ok().flatten().is_some_and(|a| {
+                a.flags & ARM_FLAG_MOVING != 0
+                    && a.pick_request_id == request.request_id
+                    && a.phase == pepper_shared_types::PickPhase::Advance as u32
+            })
         });
         let killed = Instant::now();
         kill_pid(run.pid(), Signal::SIGKILL);
         let at = wait_stop(&ctl, &mut run, killed, "StopMotion after the supervisor died");
         stops.push(at.duration_since(killed));
+        eprintln!(
+            "supervisor SIGKILL -> StopMotion at the controller: {:?}",
+            at.duration_since(killed)
+        );
         // hwio exits after its stop (no orphan holds the controller).
         wait_until("hwio to exit", 20, || {
             !Path::new(&format!("/proc/{hwio_pid}")).exists()
                 || std::fs::read_to_string(format!("/proc/{hwio_pid}/stat")).is_ok_and(|s| s.contains(") Z "))
         });
+        // Stopped in the canopy: left open in the journal, so that the next start backs out.
         let view = JournalView::read(&journal).expect("journal");
         assert!(
             view.get(request.request_id).is_some_and(|p| p.finished.is_none()),
@@ -454,6 +462,7 @@ fn a_sigkilled_supervisor_has_the_arm_stopped_and_the_next_start_brings_it_home(
     let mut run = Spawned::pepper_run(&cfg);
     run.wait_until_healthy(3);
     run.seen_or_wait_for("hwio's take-over", "on start:");
+    run.seen_or_wait_for("the way out", "backing out along the approach axis");
     run.seen_or_wait_for("the arm home", "back at the initial pose");
     let view = JournalView::read(&journal).expect("journal");
     assert!(

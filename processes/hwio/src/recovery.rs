@@ -77,7 +77,8 @@ impl Found {
     }
 }
 
-fn phase_in_canopy(p: Option<PickPhase>) -> bool {
+/// Phases in which the tool is among the leaves: the way out is back along the approach axis.
+pub fn phase_in_canopy(p: Option<PickPhase>) -> bool {
     matches!(
         p,
         Some(PickPhase::Advance | PickPhase::CutAndGrip | PickPhase::Retreat)

@@ -871,11 +871,13 @@ impl Worker {
             self.safe_stopped = true;
             self.abort.store(true, Ordering::SeqCst);
             self.status.set_phase(PickPhase::SafeStop);
-            if rep.may_hold_fruit() {
+            // Also a stop in the canopy: the journal must keep where the tool is, so that
+            // the recovery (here or in the next hwio) backs out along the approach axis.
+            if rep.may_hold_fruit() || crate::recovery::phase_in_canopy(rep.last_phase()) {
                 open.state.why = rep.reason.clone();
                 log::warn!(
-                    "pick {} (track {}) interrupted ({}) with its fruit possibly in the jaws: \
-                     answered once the recovery after Resume has deposited it",
+                    "pick {} (track {}) interrupted ({}) in the canopy or with its fruit possibly \
+                     in the jaws: answered once the recovery after Resume has finished it",
                     req.request_id,
                     req.track_id,
                     rep.reason

@@ -112,15 +112,8 @@ impl PlanningSession {
         now_ns: u64,
     ) -> Result<Settlement, SessionError> {
         let s = if a.run_id == self.info.run_id {
-            self.planner.settle_earlier(
-                a.request_id,
-                a.track_id,
-                a.target_base_mm,
-                outcome,
-                reason,
-                phase_duration_ns,
-                now_ns,
-            )
+            self.planner
+                .settle_earlier(a, outcome, reason, phase_duration_ns, now_ns)
         } else {
             let freeze = match outcome {
                 PickOutcome::Success => Some(FreezeReason::Picked),

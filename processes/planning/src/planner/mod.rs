@@ -496,9 +496,7 @@ impl Planner {
     /// is used, as after any outcome.
     pub fn settle_earlier(
         &mut self,
-        request_id: u64,
-        track_id: u64,
-        target_mm: [f64; 3],
+        attempt: &crate::harvest_log::AttemptRecord,
         outcome: PickOutcome,
         reason: String,
         phase_duration_ns: [u64; PICK_PHASES_TIMED],
@@ -506,9 +504,9 @@ impl Planner {
     ) -> Settlement {
         self.frames_after_ns = self.frames_after_ns.max(now_ns);
         self.settlement(
-            request_id,
-            track_id,
-            target_mm,
+            attempt.request_id,
+            attempt.track_id,
+            attempt.target_base_mm,
             outcome,
             reason,
             phase_duration_ns,
