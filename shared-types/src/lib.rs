@@ -28,7 +28,8 @@ pub use services::*;
 /// Bumped whenever the layout or meaning of any message changes.
 /// 2: operator requests and replies (pepper-operator).
 /// 3: tracks carry the base-frame picking point, its confidence and the confirmed and occluded flags.
-pub const FORMAT_VERSION: u32 = 3;
+/// 4: pick outcome `unknown` (planning's verdict only) and the arm's pick-in-progress flag.
+pub const FORMAT_VERSION: u32 = 4;
 
 /// A row-major 4x4 homogeneous transform, `a_T_b` maps points in frame `b` to frame `a`.
 pub type Transform4 = [f64; 16];
