@@ -20,6 +20,12 @@ pub struct ArmConfig {
     pub workspace_max_mm: [f64; 3],
     /// The initial (observation) pose: x, y, z mm, rx, ry, rz deg in the base frame.
     pub initial_pose: [f64; 6],
+    /// The tool centre point (the middle of the jaws, where a target is gripped) in the flange
+    /// frame, mm: the end-effector's length along the flange axis. On the robot this is the
+    /// controller's tool coordinate system, set on the pendant after the TCP calibration (paper
+    /// 2.5), and every pose hwio sends or reads is a TCP pose; the FR5 emulator and the
+    /// simulated field's layout use it (docs/sim.md, "The end-effector").
+    pub tcp_in_flange_mm: [f64; 3],
     /// Tool orientation for picking and unloading: rx, ry, rz deg in the base frame (the
     /// tool +Z axis is the approach axis; the default points it along base +Y, at the plants).
     pub picking_orientation_deg: [f64; 3],
@@ -59,6 +65,7 @@ impl Default for ArmConfig {
             workspace_min_mm: [-400.0, -200.0, 50.0],
             workspace_max_mm: [700.0, 900.0, 900.0],
             initial_pose: [200.0, 300.0, 450.0, -90.0, 0.0, 0.0],
+            tcp_in_flange_mm: [0.0, 0.0, 185.0],
             picking_orientation_deg: [-90.0, 0.0, 0.0],
             approach_offset_mm: [0.0, -20.0, -100.0],
             motion_timeout_ms: 15_000,
@@ -117,6 +124,14 @@ impl ArmConfig {
         let inside = (0..3).all(|i| p[i] >= self.workspace_min_mm[i] && p[i] <= self.workspace_max_mm[i]);
         if !inside {
             v.fail("arm.initial_pose", "position must lie inside the workspace box");
+        }
+        v.finite("arm.tcp_in_flange_mm", &self.tcp_in_flange_mm);
+        let tool_len = self.tcp_in_flange_mm.iter().map(|x| x * x).sum::<f64>().sqrt();
+        if tool_len > 500.0 {
+            v.fail(
+                "arm.tcp_in_flange_mm",
+                "the TCP must lie within 500 mm of the flange",
+            );
         }
         v.finite("arm.picking_orientation_deg", &self.picking_orientation_deg);
         v.finite("arm.approach_offset_mm", &self.approach_offset_mm);

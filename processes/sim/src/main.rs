@@ -69,6 +69,7 @@ fn run(config: &pepper_config::Config) -> anyhow::Result<()> {
         state_port: arm.state_port,
         time_scale: config.sim.time_scale,
         initial_pose: arm.initial_pose,
+        tool: pepper_sim::emulators::kinematics::Tool::new(arm.tcp_in_flange_mm),
         ..Fr5EmulatorConfig::default()
     })
     .context("starting the FR5 controller emulator")?;

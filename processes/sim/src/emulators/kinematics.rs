@@ -73,8 +73,8 @@ fn dh(i: usize, theta: f64) -> Isometry3<f64> {
     rz * rx
 }
 
-/// Frames 0..=6 (base, after each joint).
-fn frames(q_rad: &[f64; 6]) -> [Isometry3<f64>; 7] {
+/// Frames 0..=6 (base, after each joint; frame 6 is the flange).
+pub fn frames(q_rad: &[f64; 6]) -> [Isometry3<f64>; 7] {
     let mut out = [Isometry3::identity(); 7];
     for i in 0..6 {
         out[i + 1] = out[i] * dh(i, q_rad[i]);
@@ -173,55 +173,215 @@ fn normalise(q: &Joints6, near: &Joints6) -> Option<Joints6> {
     Some(out)
 }
 
-/// Seeds tried after the caller's own (the current joints): common FR5 postures.
-const SEEDS: [Joints6; 6] = [
-    [90.0, -90.0, 90.0, -90.0, -90.0, 0.0],
-    [0.0, -90.0, 90.0, -90.0, -90.0, 0.0],
-    [90.0, -60.0, 110.0, -140.0, -90.0, 0.0],
-    [135.0, -80.0, 100.0, -110.0, -90.0, 0.0],
-    [45.0, -80.0, 100.0, -110.0, -90.0, 0.0],
-    [180.0, -90.0, 90.0, -90.0, -90.0, 0.0],
-];
-
-/// IK: the solution within the joint limits, from `seed` first (continuity), else from the
-/// standard seeds. `None` = unreachable (the controller's error 112).
+/// IK: the solution within the joint limits, from `seed` first (continuity), else the
+/// closed-form solution nearest the seed. `None` = unreachable (the controller's error 112).
 pub fn inverse(target: &Pose6, seed: &Joints6) -> Option<Joints6> {
     if !target.iter().all(|v| v.is_finite()) {
         return None;
     }
-    let t = pose_to_iso(target);
-    // Beyond the arm's reach no seed helps; skip the search.
-    let reach = 425.0 + 395.0 + 102.0 + 102.0 + 100.0 + 152.0;
-    if t.translation.vector.norm() > reach {
-        return None;
-    }
-    std::iter::once(*seed)
-        .chain(SEEDS.iter().copied())
-        .chain(scattered_seeds())
-        .find_map(|s| solve_from(&t, &s).and_then(|q| normalise(&q, seed)))
+    inverse_iso(&pose_to_iso(target), seed)
 }
 
-/// Deterministic seeds spread over the joint ranges (a cheap global search for postures
-/// the fixed seeds miss).
-fn scattered_seeds() -> impl Iterator<Item = Joints6> {
-    let mut x: u64 = 0x2545_F491_4F6C_DD1D;
-    (0..32).map(move |_| {
-        let mut q = [0.0; 6];
-        for (i, v) in q.iter_mut().enumerate() {
-            x ^= x << 13;
-            x ^= x >> 7;
-            x ^= x << 17;
-            let u = (x >> 11) as f64 / (1u64 << 53) as f64;
-            let (lo, hi) = JOINT_LIMITS_DEG[i];
-            *v = lo + u * (hi - lo);
+/// [`inverse`] for a flange pose given as an isometry.
+pub fn inverse_iso(t: &Isometry3<f64>, seed: &Joints6) -> Option<Joints6> {
+    // Beyond the arm's reach no seed helps; skip the search.
+    let reach = 425.0 + 395.0 + 102.0 + 102.0 + 100.0 + 152.0;
+    if !t.translation.vector.iter().all(|v| v.is_finite()) || t.translation.vector.norm() > reach {
+        return None;
+    }
+    if let Some(q) = solve_from(t, seed).and_then(|q| normalise(&q, seed)) {
+        return Some(q);
+    }
+    // The closed form lists every posture (none: unreachable, at once); the numeric solver
+    // polishes the one nearest the seed and picks each joint's turn nearest the seed.
+    let mut exact = analytic_solutions(t);
+    let dist = |q: &Joints6| -> f64 { q.iter().zip(seed).map(|(a, b)| (a - b).abs()).sum() };
+    exact.sort_by(|a, b| dist(a).total_cmp(&dist(b)));
+    exact
+        .iter()
+        .find_map(|s| solve_from(t, s).and_then(|q| normalise(&q, seed)))
+        .or_else(|| exact.first().and_then(|q| normalise(q, seed)))
+}
+
+/// Every closed-form IK solution of a flange pose within the joint limits (up to 8: shoulder
+/// left/right, wrist up/down, elbow up/down), the usual UR-type derivation for this DH table:
+/// the wrist point `p5 = p6 - d6 z6` fixes joint 1 (its offset from the base axis along `z1`
+/// is `d4`), `p6 . z1 = d4 + d6 cos(q5)` fixes joint 5, the direction of `z1` in the flange
+/// frame fixes joint 6, and joints 2-4 are a planar 3R chain.
+pub fn analytic_solutions(t: &Isometry3<f64>) -> Vec<Joints6> {
+    use std::f64::consts::PI;
+    let (d4, d6) = (DH_D_MM[3], DH_D_MM[5]);
+    let (a2, a3) = (DH_A_MM[1], DH_A_MM[2]);
+    let r = t.rotation.to_rotation_matrix();
+    let p6 = t.translation.vector;
+    let z6 = r.matrix().column(2).into_owned();
+    let p5 = p6 - z6 * d6;
+    let rho = (p5.x * p5.x + p5.y * p5.y).sqrt();
+    let mut out = Vec::new();
+    if !rho.is_finite() || rho < d4 - 1e-9 {
+        return out;
+    }
+    let phi = p5.y.atan2(p5.x);
+    let s = (d4 / rho).clamp(-1.0, 1.0).asin();
+    for q1 in [phi + s, phi + PI - s] {
+        let z1 = Vector3::new(q1.sin(), -q1.cos(), 0.0);
+        let c5 = (p6.dot(&z1) - d4) / d6;
+        if c5.abs() > 1.0 + 1e-9 {
+            continue;
         }
-        q
-    })
+        let a5 = c5.clamp(-1.0, 1.0).acos();
+        for q5 in [a5, -a5] {
+            let s5 = q5.sin();
+            // z1 seen from the flange: (s5 c6, -s5 s6, c5).
+            let w = r.inverse() * z1;
+            let q6 = if s5.abs() < 1e-9 {
+                0.0
+            } else {
+                (-w.y / s5).atan2(w.x / s5)
+            };
+            let t14 = dh(0, q1).inverse() * t * dh(5, q6).inverse() * dh(4, q5).inverse();
+            let p = t14.translation.vector;
+            let c3 = (p.x * p.x + p.y * p.y - a2 * a2 - a3 * a3) / (2.0 * a2 * a3);
+            if c3.abs() > 1.0 + 1e-9 {
+                continue;
+            }
+            let a3ang = c3.clamp(-1.0, 1.0).acos();
+            for q3 in [a3ang, -a3ang] {
+                let q2 = p.y.atan2(p.x) - (a3 * q3.sin()).atan2(a2 + a3 * q3.cos());
+                let m = t14.rotation.to_rotation_matrix();
+                let q234 = m[(1, 0)].atan2(m[(0, 0)]);
+                let q4 = q234 - q2 - q3;
+                let q = [q1, q2, q3, q4, q5, q6].map(f64::to_degrees);
+                let Some(q) = normalise(&q, &[0.0; 6]) else {
+                    continue;
+                };
+                // Guard the derivation: keep only what the forward kinematics confirms.
+                let f = forward_iso(&q);
+                let dp = (f.translation.vector - p6).norm();
+                let dr = (f.rotation * t.rotation.inverse()).angle();
+                if dp < 1e-6 && dr < 1e-9 && !out.iter().any(|o: &Joints6| same_joints(o, &q)) {
+                    out.push(q);
+                }
+            }
+        }
+    }
+    out
+}
+
+fn same_joints(a: &Joints6, b: &Joints6) -> bool {
+    a.iter().zip(b).all(|(x, y)| (x - y).abs() < 1e-6)
+}
+
+/// The tool centre point in the flange frame: the controller's tool coordinate system, set
+/// once when the end-effector is mounted (paper 2.5: "after calibrating the tool center
+/// point"). Poses on the wire are TCP poses; the DH chain above ends at the flange.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Tool {
+    pub tcp_in_flange_mm: [f64; 3],
+}
+
+impl Tool {
+    /// No tool: the TCP is the flange.
+    pub const FLANGE: Tool = Tool {
+        tcp_in_flange_mm: [0.0; 3],
+    };
+
+    pub fn new(tcp_in_flange_mm: [f64; 3]) -> Self {
+        Self { tcp_in_flange_mm }
+    }
+
+    pub fn flange_T_tcp(&self) -> Isometry3<f64> {
+        let [x, y, z] = self.tcp_in_flange_mm;
+        Isometry3::translation(x, y, z)
+    }
+
+    /// `base_T_tcp` of a joint position.
+    pub fn tcp_iso(&self, joints_deg: &Joints6) -> Isometry3<f64> {
+        forward_iso(joints_deg) * self.flange_T_tcp()
+    }
+
+    pub fn tcp_pose(&self, joints_deg: &Joints6) -> Pose6 {
+        iso_to_pose(&self.tcp_iso(joints_deg))
+    }
+
+    /// `base_T_flange` for a TCP pose.
+    pub fn flange_of(&self, base_T_tcp: &Isometry3<f64>) -> Isometry3<f64> {
+        base_T_tcp * self.flange_T_tcp().inverse()
+    }
+
+    /// IK of a TCP pose ([`inverse`] of its flange pose).
+    pub fn inverse(&self, tcp: &Pose6, seed: &Joints6) -> Option<Joints6> {
+        if !tcp.iter().all(|v| v.is_finite()) {
+            return None;
+        }
+        inverse_iso(&self.flange_of(&pose_to_iso(tcp)), seed)
+    }
+
+    /// Every closed-form solution of a TCP pose within the joint limits.
+    pub fn solutions(&self, tcp: &Isometry3<f64>) -> Vec<Joints6> {
+        analytic_solutions(&self.flange_of(tcp))
+    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Common FR5 postures.
+    const SEEDS: [Joints6; 6] = [
+        [90.0, -90.0, 90.0, -90.0, -90.0, 0.0],
+        [0.0, -90.0, 90.0, -90.0, -90.0, 0.0],
+        [90.0, -60.0, 110.0, -140.0, -90.0, 0.0],
+        [135.0, -80.0, 100.0, -110.0, -90.0, 0.0],
+        [45.0, -80.0, 100.0, -110.0, -90.0, 0.0],
+        [180.0, -90.0, 90.0, -90.0, -90.0, 0.0],
+    ];
+
+    #[test]
+    fn the_closed_form_finds_every_posture_and_only_true_ones() {
+        // Deterministic joint samples over the limits: each must be among the solutions of its
+        // own forward pose, and every solution must reproduce that pose.
+        let mut x: u64 = 0x9E37_79B9_7F4A_7C15;
+        let mut next = || {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            (x >> 11) as f64 / (1u64 << 53) as f64
+        };
+        for _ in 0..400 {
+            let q: Joints6 = std::array::from_fn(|i| {
+                let (lo, hi) = JOINT_LIMITS_DEG[i];
+                lo + 1.0 + next() * (hi - lo - 2.0)
+            });
+            let f = forward_iso(&q);
+            let sols = analytic_solutions(&f);
+            assert!(!sols.is_empty() && sols.len() <= 8, "{q:?}: {}", sols.len());
+            let found = sols.iter().any(|s| {
+                s.iter().zip(&q).all(|(a, b)| {
+                    let d = (a - b).rem_euclid(360.0);
+                    d < 1e-5 || d > 360.0 - 1e-5
+                })
+            });
+            assert!(found, "{q:?} not among {sols:?}");
+            for s in &sols {
+                assert!(within_limits(s));
+                let g = forward_iso(s);
+                assert!((g.translation.vector - f.translation.vector).norm() < 1e-6);
+            }
+        }
+    }
+
+    #[test]
+    fn a_tool_moves_the_tcp_along_the_flange_axis() {
+        let tool = Tool::new([0.0, 0.0, 185.0]);
+        let q = [90.0, -80.0, 100.0, -110.0, -90.0, 10.0];
+        let flange = forward_iso(&q);
+        let tcp = tool.tcp_iso(&q);
+        let along = flange.rotation * Vector3::z() * 185.0;
+        assert!((tcp.translation.vector - flange.translation.vector - along).norm() < 1e-9);
+        let back = tool.inverse(&tool.tcp_pose(&q), &q).expect("reachable");
+        assert!(close(&tool.tcp_pose(&back), &tool.tcp_pose(&q), 0.01, 0.01));
+    }
 
     fn close(a: &Pose6, b: &Pose6, tol_mm: f64, tol_deg: f64) -> bool {
         let ta = pose_to_iso(a);

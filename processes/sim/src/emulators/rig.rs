@@ -88,6 +88,7 @@ impl EmulatorRig {
             state_port: cfg.arm.state_port,
             time_scale: cfg.sim.time_scale,
             initial_pose: cfg.arm.initial_pose,
+            tool: super::kinematics::Tool::new(cfg.arm.tcp_in_flange_mm),
             ..Default::default()
         })?;
         let physics = Arc::new(Mutex::new(HarvestPhysics::new(physics, field)));

@@ -16,7 +16,7 @@ mod motion;
 mod rpc;
 mod stream;
 
-use super::kinematics::{self, Joints6, Pose6};
+use super::kinematics::{self, Joints6, Pose6, Tool};
 use motion::{motion_loop, Motion};
 use nalgebra::{Isometry3, UnitQuaternion, Vector3};
 use pepper_hwio::fr5::MoveL;
@@ -55,8 +55,10 @@ pub struct Fr5EmulatorConfig {
     pub linear_acc_mm_s2: f64,
     /// Deceleration used by `StopMotion` (both joint and Cartesian paths, per path unit).
     pub stop_decel_factor: f64,
-    /// Where the arm starts (solved by IK).
+    /// Where the arm starts (a TCP pose, solved by IK).
     pub initial_pose: Pose6,
+    /// The active tool coordinate system: every pose on the wire is a TCP pose.
+    pub tool: Tool,
     /// Start enabled and in automatic mode (a real controller starts disabled, manual).
     pub start_enabled: bool,
 }
@@ -75,6 +77,7 @@ impl Default for Fr5EmulatorConfig {
             linear_acc_mm_s2: 500.0,
             stop_decel_factor: 2.0,
             initial_pose: [200.0, 300.0, 450.0, -90.0, 0.0, 0.0],
+            tool: Tool::new(pepper_config::ArmConfig::default().tcp_in_flange_mm),
             start_enabled: false,
         }
     }
@@ -101,6 +104,8 @@ pub struct RecordedCommand {
     pub at: Duration,
     pub method: String,
     pub params: Vec<Value>,
+    /// The tool the controller worked with (a MoveJ's joints mean this TCP pose).
+    pub tool: Tool,
 }
 
 impl RecordedCommand {
@@ -108,7 +113,7 @@ impl RecordedCommand {
         is_motion_method(&self.method)
     }
 
-    /// The Cartesian target of a MoveL, or the FK pose of a MoveJ target.
+    /// The Cartesian target of a MoveL, or the TCP pose of a MoveJ target.
     pub fn motion_target(&self) -> Option<Pose6> {
         match self.method.as_str() {
             "MoveL" => self
@@ -122,7 +127,7 @@ impl RecordedCommand {
                 .first()
                 .and_then(Value::as_array)
                 .and_then(numbers::<6>)
-                .map(|j| kinematics::forward(&j)),
+                .map(|j| self.tool.tcp_pose(&j)),
             _ => None,
         }
     }
@@ -191,10 +196,20 @@ pub struct Fr5PoseHandle {
 }
 
 impl Fr5PoseHandle {
-    /// `base_T_tool` as an isometry (mm).
+    /// `base_T_tool` (the TCP) as an isometry (mm).
     pub fn base_T_tool(&self) -> Isometry3<f64> {
         let j = self.shared.lock().joints;
-        kinematics::forward_iso(&j)
+        self.shared.cfg.tool.tcp_iso(&j)
+    }
+
+    /// The joints now, degrees.
+    pub fn joints(&self) -> Joints6 {
+        self.shared.lock().joints
+    }
+
+    /// The tool the controller works with.
+    pub fn tool(&self) -> Tool {
+        self.shared.cfg.tool
     }
 
     /// `base_T_tool`, row-major 4x4 (mm).
@@ -203,14 +218,14 @@ impl Fr5PoseHandle {
     }
 
     pub fn snapshot(&self) -> ArmSnapshot {
-        snapshot(&self.shared.lock())
+        snapshot(&self.shared.lock(), &self.shared.cfg.tool)
     }
 }
 
-fn snapshot(s: &State) -> ArmSnapshot {
+fn snapshot(s: &State, tool: &Tool) -> ArmSnapshot {
     ArmSnapshot {
         joints_deg: s.joints,
-        tcp_pose: kinematics::forward(&s.joints),
+        tcp_pose: tool.tcp_pose(&s.joints),
         moving: s.motion.is_some() || !s.queue.is_empty(),
         error: s.error,
         enabled: s.enabled,
@@ -229,7 +244,9 @@ pub struct Fr5Emulator {
 
 impl Fr5Emulator {
     pub fn start(cfg: Fr5EmulatorConfig) -> Result<Self, EmulatorError> {
-        let joints = kinematics::inverse(&cfg.initial_pose, &[90.0, -90.0, 90.0, -90.0, -90.0, 0.0])
+        let joints = cfg
+            .tool
+            .inverse(&cfg.initial_pose, &[90.0, -90.0, 90.0, -90.0, -90.0, 0.0])
             .ok_or(EmulatorError::InitialPoseUnreachable(cfg.initial_pose))?;
         let bind = |what: &'static str, port: u16| {
             let addr = format!("{}:{port}", cfg.host);
@@ -319,7 +336,7 @@ impl Fr5Emulator {
     }
 
     pub fn snapshot(&self) -> ArmSnapshot {
-        snapshot(&self.shared.lock())
+        snapshot(&self.shared.lock(), &self.shared.cfg.tool)
     }
 
     /// The true tool pose, row-major `base_T_tool` (mm).

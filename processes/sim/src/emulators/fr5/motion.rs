@@ -41,7 +41,7 @@ pub(super) fn motion_loop(sh: Arc<Shared>) {
     }
 }
 
-pub(super) fn path_pose(m: &Motion, seed: &Joints6) -> Option<Joints6> {
+pub(super) fn path_pose(m: &Motion, seed: &Joints6, tool: &Tool) -> Option<Joints6> {
     let u = if m.length > 0.0 {
         (m.s / m.length).clamp(0.0, 1.0)
     } else {
@@ -59,9 +59,8 @@ pub(super) fn path_pose(m: &Motion, seed: &Joints6) -> Option<Joints6> {
             let p = from.translation.vector.lerp(&to.translation.vector, u);
             let r = from.rotation.slerp(&to.rotation, u);
             let iso = Isometry3::from_parts(p.into(), r);
-            let target = kinematics::iso_to_pose(&iso);
             let seed = if u >= 1.0 { seed_to } else { *seed };
-            kinematics::inverse(&target, &seed)
+            kinematics::inverse_iso(&tool.flange_of(&iso), &seed)
         }
     }
 }
@@ -106,7 +105,7 @@ pub(super) fn step(s: &mut State, dt: f64, cfg: &Fr5EmulatorConfig) {
             break;
         }
     }
-    match path_pose(&m, &s.joints) {
+    match path_pose(&m, &s.joints, &cfg.tool) {
         Some(q) if kinematics::within_limits(&q) => s.joints = q,
         _ => {
             s.error = FAULT_PATH_UNREACHABLE;
@@ -169,10 +168,10 @@ pub(super) fn queue_linear_move(s: &mut State, cfg: &Fr5EmulatorConfig, m: &Move
         .back()
         .map(end_joints)
         .unwrap_or_else(|| s.motion.as_ref().map(end_joints).unwrap_or(s.joints));
-    let Some(to_j) = kinematics::inverse(&m.desc_pos, &m.joint_pos) else {
+    let Some(to_j) = cfg.tool.inverse(&m.desc_pos, &m.joint_pos) else {
         return pepper_hwio::fr5::ERR_IK_UNREACHABLE;
     };
-    let from = kinematics::forward_iso(&from_j);
+    let from = cfg.tool.tcp_iso(&from_j);
     let to = kinematics::pose_to_iso(&m.desc_pos);
     let dist = (to.translation.vector - from.translation.vector).norm();
     // Pure reorientation still takes time: 200 mm per radian.

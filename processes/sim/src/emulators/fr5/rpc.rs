@@ -87,6 +87,7 @@ pub(super) fn dispatch_inner(sh: &Shared, method: &str, p: &[Value]) -> Result<A
         at: sh.started.elapsed(),
         method: method.into(),
         params: p.to_vec(),
+        tool: cfg.tool,
     });
     if method.starts_with("system.") {
         // The real controller is reported to power off on introspection.
@@ -115,18 +116,18 @@ pub(super) fn dispatch_inner(sh: &Shared, method: &str, p: &[Value]) -> Result<A
         }
         "GetActualTCPPose" => {
             arity(method, p, 1)?;
-            getter_answer(faulted, &kinematics::forward(&s.joints))
+            getter_answer(faulted, &cfg.tool.tcp_pose(&s.joints))
         }
         "GetForwardKin" => {
             arity(method, p, 1)?;
             let j = six_at(method, p, 0, "expects 6 joint values")?;
-            with_code(0, &kinematics::forward(&j))
+            with_code(0, &cfg.tool.tcp_pose(&j))
         }
         "GetInverseKin" => {
             arity(method, p, 3)?;
             let kind = int_at(method, p, 0, "type must be an int")?;
             let pose = six_at(method, p, 1, "expects a 6-element pose")?;
-            let current = kinematics::forward_iso(&s.joints);
+            let current = cfg.tool.tcp_iso(&s.joints);
             let target = match kind {
                 0 => pose,
                 1 => {
@@ -139,7 +140,7 @@ pub(super) fn dispatch_inner(sh: &Shared, method: &str, p: &[Value]) -> Result<A
             if s.ik_unreachable {
                 with_code(pepper_hwio::fr5::ERR_IK_UNREACHABLE, &[0.0; 6])
             } else {
-                match kinematics::inverse(&target, &s.joints) {
+                match cfg.tool.inverse(&target, &s.joints) {
                     Some(j) => with_code(0, &j),
                     None => with_code(pepper_hwio::fr5::ERR_IK_UNREACHABLE, &[0.0; 6]),
                 }

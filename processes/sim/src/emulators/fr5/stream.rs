@@ -75,7 +75,7 @@ pub(super) fn push_frames(mut conn: TcpStream, sh: &Shared) {
                     counter: s.frame_counter,
                     program_state: if s.motion.is_some() { 2 } else { 1 },
                     joints_deg: s.joints,
-                    tcp_pose: kinematics::forward(&s.joints),
+                    tcp_pose: sh.cfg.tool.tcp_pose(&s.joints),
                     joint_torque_nm: [0.0; 6],
                     force_torque: [0.0; 6],
                 };
