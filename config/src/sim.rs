@@ -11,6 +11,117 @@ pub enum Lighting {
     Afternoon,
 }
 
+/// Where the pots stand (docs/sim.md, "Field layout").
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FieldLayout {
+    /// As a field operator sets the pots for a harvest: each plant stands where its whole
+    /// fruiting zone lies inside the arm's picking envelope (the FR5's kinematics with the
+    /// real tool length, `arm.workspace_*`), at the `min_distance_m`..`max_distance_m` band
+    /// when the envelope allows and nearer the camera when it does not.
+    Envelope,
+    /// Pots at `min_distance_m`..`max_distance_m` from the camera whatever the arm reaches
+    /// (data collection, reach tests).
+    Free,
+}
+
+/// Contact physics of a pick (processes/sim/src/emulators/harvest.rs): the end-effector's
+/// dimensions and the plant's physical tolerances. The same for every occlusion level: what a
+/// pick does to the plant follows from where the solids go (docs/sim.md, "Contact physics").
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ContactConfig {
+    /// Each blade along the approach axis, its height (across, tool Y) and thickness.
+    pub jaw_length_mm: f64,
+    /// The fingers carrying the blades reach this far behind the jaw line, where the housing
+    /// begins.
+    pub finger_length_mm: f64,
+    pub jaw_height_mm: f64,
+    pub jaw_thickness_mm: f64,
+    /// The gripper housing between the flange and the jaws (a cylinder this wide).
+    pub body_width_mm: f64,
+    /// The camera housing, x y z (D435i: 90 x 25 x 25 mm), centred where the true hand-eye
+    /// (`sim.tool_T_camera_true`) puts the camera.
+    pub camera_housing_mm: [f64; 3],
+    /// The FR5's last link behind the flange.
+    pub wrist_diameter_mm: f64,
+    pub wrist_length_mm: f64,
+    /// A stem, branch or peduncle yields this much to a rigid part before it breaks or tears.
+    pub strike_tolerance_mm: f64,
+    /// A fruit swings this far on its peduncle when pushed; beyond it the peduncle tears.
+    pub fruit_swing_limit_mm: f64,
+    /// The peduncle's diameter where the jaws grip it.
+    pub peduncle_width_mm: f64,
+    /// Along the approach axis, how far the junction may sit from the jaw line and be gripped.
+    pub capture_depth_mm: f64,
+    /// A junction this close to the capture box's edge is held by a blade's edge only: it is
+    /// cut but slips out (a drop).
+    pub partial_grip_margin_mm: f64,
+    /// The swept path is tested at most this far apart.
+    pub sweep_step_mm: f64,
+}
+
+impl Default for ContactConfig {
+    fn default() -> Self {
+        Self {
+            jaw_length_mm: 25.0,
+            finger_length_mm: 60.0,
+            jaw_height_mm: 16.0,
+            jaw_thickness_mm: 5.0,
+            body_width_mm: 60.0,
+            camera_housing_mm: [90.0, 25.0, 25.0],
+            wrist_diameter_mm: 90.0,
+            wrist_length_mm: 100.0,
+            strike_tolerance_mm: 3.0,
+            fruit_swing_limit_mm: 40.0,
+            peduncle_width_mm: 6.0,
+            capture_depth_mm: 10.0,
+            partial_grip_margin_mm: 1.5,
+            sweep_step_mm: 2.0,
+        }
+    }
+}
+
+impl ContactConfig {
+    fn validate(&self, v: &mut Validator) {
+        for (k, x, hi) in [
+            ("sim.contact.jaw_length_mm", self.jaw_length_mm, 200.0),
+            ("sim.contact.finger_length_mm", self.finger_length_mm, 300.0),
+            ("sim.contact.jaw_height_mm", self.jaw_height_mm, 200.0),
+            ("sim.contact.jaw_thickness_mm", self.jaw_thickness_mm, 50.0),
+            ("sim.contact.body_width_mm", self.body_width_mm, 300.0),
+            ("sim.contact.wrist_diameter_mm", self.wrist_diameter_mm, 300.0),
+            ("sim.contact.wrist_length_mm", self.wrist_length_mm, 500.0),
+            ("sim.contact.peduncle_width_mm", self.peduncle_width_mm, 50.0),
+            ("sim.contact.capture_depth_mm", self.capture_depth_mm, 100.0),
+            ("sim.contact.sweep_step_mm", self.sweep_step_mm, 50.0),
+        ] {
+            v.range_f64_open_low(k, x, 0.0, hi);
+        }
+        for c in self.camera_housing_mm {
+            v.range_f64_open_low("sim.contact.camera_housing_mm", c, 0.0, 500.0);
+        }
+        v.range_f64(
+            "sim.contact.strike_tolerance_mm",
+            self.strike_tolerance_mm,
+            0.0,
+            100.0,
+        );
+        v.range_f64(
+            "sim.contact.fruit_swing_limit_mm",
+            self.fruit_swing_limit_mm,
+            0.0,
+            500.0,
+        );
+        v.range_f64(
+            "sim.contact.partial_grip_margin_mm",
+            self.partial_grip_margin_mm,
+            0.0,
+            50.0,
+        );
+    }
+}
+
 /// The D435i noise model (depth RMS = Z^2 * subpixel / (f * B)).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -76,6 +187,7 @@ pub struct SimConfig {
     pub row_spacing_m: f64,
     pub min_fruit_per_plant: u32,
     pub max_fruit_per_plant: u32,
+    pub layout: FieldLayout,
     /// Plants stand this far from the camera at the initial pose (paper: 0.5-0.8 m).
     pub min_distance_m: f64,
     pub max_distance_m: f64,
@@ -101,6 +213,7 @@ pub struct SimConfig {
     pub depth_noise: DepthNoiseConfig,
     /// Emulated arm motion durations are divided by this (camera and pipeline are unchanged).
     pub time_scale: f64,
+    pub contact: ContactConfig,
 }
 
 impl Default for SimConfig {
@@ -113,6 +226,7 @@ impl Default for SimConfig {
             row_spacing_m: 0.6,
             min_fruit_per_plant: 1,
             max_fruit_per_plant: 8,
+            layout: FieldLayout::Envelope,
             min_distance_m: 0.5,
             max_distance_m: 0.8,
             lighting: Lighting::Noon,
@@ -142,6 +256,7 @@ impl Default for SimConfig {
             ground_truth_path: None,
             depth_noise: DepthNoiseConfig::default(),
             time_scale: 1.0,
+            contact: ContactConfig::default(),
         }
     }
 }
@@ -173,6 +288,7 @@ impl SimConfig {
             v.fail("sim.occlusion_weights", "at least one weight must be positive");
         }
         validate_rigid("sim.tool_T_camera_true", &self.tool_T_camera_true, v);
+        self.contact.validate(v);
         for c in self.distortion_coeffs {
             v.range_f64("sim.distortion_coeffs", c, -1.0, 1.0);
         }

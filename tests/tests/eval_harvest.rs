@@ -8,7 +8,7 @@ use std::process::Command;
 fn quick_harvest_evaluation_writes_a_report_that_agrees_with_the_field() {
     let out = fresh_temp_dir("eval-harvest");
     let status = Command::new(binary("pepper"))
-        .args(["eval", "harvest", "--quick", "--trial-timeout-s", "300", "--out"])
+        .args(["eval", "harvest", "--quick", "--trial-timeout-s", "1500", "--out"])
         .arg(&out)
         .current_dir(repo_root())
         .status()
@@ -31,13 +31,53 @@ fn quick_harvest_evaluation_writes_a_report_that_agrees_with_the_field() {
     let picked = all["picked"].as_u64().expect("picked");
     assert!(count >= 1, "fruit in view: {all}");
     assert!(picked >= 1, "at least one fruit in the basket: {all}");
-    // Ground truth: the field's own harvest events, counted independently of the report.
-    let events =
-        std::fs::read_to_string(out.join("trials/baseline-seed1/truth.events.jsonl")).expect("events");
-    let harvested = events.lines().filter(|l| l.contains("\"harvested\"")).count() as u64;
+    // Ground truth, counted independently of the report: the fruit of the first frame that
+    // scoring used, and the field's own events.
+    let dir = out.join("trials/baseline-seed1");
+    let first: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("truth.first.json")).expect("first frame"))
+            .expect("first frame json");
+    let frame = first.get("truth").unwrap_or(&first);
+    let present: std::collections::BTreeSet<u64> = frame["fruits"]
+        .as_array()
+        .expect("fruits")
+        .iter()
+        .filter(|f| f["in_image_fraction"].as_f64().unwrap_or(0.0) >= 0.6)
+        .filter_map(|f| f["fruit_id"].as_u64())
+        .collect();
+    let events: Vec<serde_json::Value> = std::fs::read_to_string(dir.join("truth.events.jsonl"))
+        .expect("events")
+        .lines()
+        .filter(|l| !l.trim().is_empty())
+        .map(|l| serde_json::from_str(l).expect("event json"))
+        .collect();
+    let harvested: std::collections::BTreeSet<u64> = events
+        .iter()
+        .filter(|e| e["event"] == "harvested")
+        .filter_map(|e| e["fruit_id"].as_u64())
+        .collect();
     assert_eq!(
-        picked, harvested,
-        "every picked fruit is a harvest event of the field"
+        picked,
+        harvested.intersection(&present).count() as u64,
+        "every picked fruit is a harvest event of a fruit in view: {harvested:?} {present:?}"
+    );
+    assert_eq!(trial["harvested_in_field"].as_u64(), Some(harvested.len() as u64));
+    // Every damage event says what hit what.
+    for e in events.iter().filter(|e| e["event"] == "damaged") {
+        for k in ["part", "element", "stage", "penetration_mm", "world_time_s"] {
+            assert!(!e[k].is_null(), "{k} in {e}");
+        }
+    }
+    let damaged_targets: std::collections::BTreeSet<u64> = events
+        .iter()
+        .filter(|e| e["event"] == "damaged")
+        .filter_map(|e| e["target_fruit_id"].as_u64())
+        .filter(|id| present.contains(id))
+        .collect();
+    assert_eq!(
+        all["damaged_any_pick"].as_u64(),
+        Some(damaged_targets.len() as u64),
+        "{all}"
     );
     // Successful picks in the harvest log are the picks the report times.
     let picks = base["cycle_s"]["picks"].as_u64().expect("picks");

@@ -30,12 +30,7 @@ fn main() -> anyhow::Result<()> {
         ..Default::default()
     })?;
     let physics = Arc::new(Mutex::new(HarvestPhysics::new(
-        HarvestPhysicsConfig {
-            push_probability: [0.0; 4],
-            damage_probability: [0.0; 4],
-            basket_center_mm: cfg.arm.basket_center_mm,
-            ..Default::default()
-        },
+        HarvestPhysicsConfig::from_config(&cfg),
         Box::new(InMemoryField::new(junctions)),
     )));
     let pose = emu.pose_handle();

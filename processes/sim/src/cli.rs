@@ -2,6 +2,7 @@
 //! ground truth for evaluation. The lead wires [`SimCommand`] into the `pepper` CLI.
 
 use crate::camera::CameraModel;
+use crate::envelope::WorkingEnvelope;
 use crate::math::{self, Pose};
 use crate::noise::DepthNoise;
 use crate::render::Renderer;
@@ -59,6 +60,13 @@ pub enum SimCommand {
         config: Option<PathBuf>,
         #[arg(long, value_enum, default_value_t = ImageFormat::Png)]
         format: ImageFormat,
+    },
+    /// The arm's picking envelope (FR5 kinematics with `arm.tcp_in_flange_mm`, the picking
+    /// orientation, the approach point and `arm.workspace_*`): the pickable stretch along the
+    /// approach axis for a grid of lateral positions and heights.
+    Envelope {
+        #[arg(long)]
+        config: Option<PathBuf>,
     },
 }
 
@@ -124,7 +132,52 @@ pub fn run_sim_command(cmd: SimCommand) -> Result<()> {
             );
             Ok(())
         }
+        SimCommand::Envelope { config } => {
+            let cfg = load_config(config.as_deref(), 1)?;
+            print!("{}", envelope_table(&cfg));
+            Ok(())
+        }
     }
+}
+
+/// The picking envelope as a Markdown table: rows are heights, columns lateral positions (base
+/// frame, mm); each cell the pickable stretch along the horizontal approach axis, measured from
+/// the base origin's plane (`-` where nothing is pickable).
+pub fn envelope_table(cfg: &Config) -> String {
+    let e = WorkingEnvelope::from_arm(&cfg.arm);
+    let a = e.approach_axis();
+    let fwd = math::normalize([a.x, a.y, 0.0]);
+    let side = [fwd[1], -fwd[0], 0.0];
+    let xs: Vec<f64> = (-2..=5).map(|k| f64::from(k) * 100.0).collect();
+    let mut s = format!(
+        "Picking envelope: tool {:?} mm in the flange frame, orientation {:?} deg, approach offset {:?} mm, \
+         workspace {:?}..{:?} mm.\nCells: pickable distance along the approach axis ({:.2}, {:.2}, 0), mm.\n\n| z (mm) |",
+        cfg.arm.tcp_in_flange_mm,
+        cfg.arm.picking_orientation_deg,
+        cfg.arm.approach_offset_mm,
+        cfg.arm.workspace_min_mm,
+        cfg.arm.workspace_max_mm,
+        fwd[0],
+        fwd[1],
+    );
+    for x in &xs {
+        s += &format!(" lateral {x:.0} |");
+    }
+    s += "\n| ---: |";
+    s += &" ---: |".repeat(xs.len());
+    s += "\n";
+    for z in (1..=8).rev().map(|k| f64::from(k) * 100.0) {
+        s += &format!("| {z:.0} |");
+        for x in &xs {
+            let from = [side[0] * x, side[1] * x, z];
+            s += &match e.interval_along(from, fwd, 1400.0, 10.0) {
+                Some((lo, hi)) => format!(" {lo:.0}-{hi:.0} |"),
+                None => " - |".into(),
+            };
+        }
+        s += "\n";
+    }
+    s
 }
 
 fn progress_to_stderr(done: u32, total: u32, what: &str) {
@@ -599,6 +652,8 @@ pub fn write_dataset(
         sim.plants_per_row = sim.plants;
         sim.plant_spacing_m = rng.random_range(0.28..0.4);
         sim.wind_amplitude_mm = rng.random_range(1.0..5.0);
+        // The paper's images were taken at 0.5-0.8 m, not at picking range.
+        sim.layout = pepper_config::FieldLayout::Free;
         let base_T_camera = dataset_view(&initial_camera, view, &mut rng);
         let spec = WorldSpec {
             sim: sim.clone(),
@@ -606,6 +661,7 @@ pub fn write_dataset(
             design_base_T_tool: base_T_camera.compose(&tool_T_camera.inverse()),
             tool_T_camera_true: tool_T_camera,
             vary_light: true,
+            envelope: WorkingEnvelope::from_arm(&base_cfg.arm),
         };
         let mut world =
             World::generate(spec).with_context(|| format!("generating the world of image {i}"))?;

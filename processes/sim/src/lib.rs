@@ -6,11 +6,14 @@
 //! - [`noise`]: the D435i depth noise model.
 //! - [`truth`]: per-frame ground truth (junction boxes, 3D points, occlusion).
 //! - [`cli`]: `pepper sim dataset | sequence | snapshot`.
+//! - [`envelope`]: the FR5's picking envelope (kinematics with the tool), for the field layout.
 //! - [`emulators`]: the FR5 controller, the STM32 effector board and harvest physics.
 
 pub mod camera;
 pub mod cli;
+pub mod contact;
 pub mod emulators;
+pub mod envelope;
 mod gen;
 pub mod light;
 pub mod live;

@@ -4,31 +4,17 @@
 //! World time is one clock for every process: `CLOCK_MONOTONIC - epoch`, so the sway the
 //! renderer draws is the sway the harvest physics grips.
 
-use crate::emulators::harvest::{FieldModel, Junction};
+use crate::contact::PlantSolid;
+use crate::emulators::harvest::{FieldModel, Junction, PhysicsEvent};
 use crate::world::World;
 use pepper_shared_types::{
     SimWorldState, FORMAT_VERSION, MAX_SIM_FRUIT, MAX_SIM_PLANTS, SIM_FLAG_ARM_IN_MOTION,
 };
 use std::sync::{Arc, Mutex, MutexGuard};
 
-/// What happened to the field, for the ground-truth event log.
-#[derive(Debug, Clone, PartialEq, serde::Serialize)]
-#[serde(tag = "event", rename_all = "snake_case")]
-pub enum FieldEvent {
-    Harvested {
-        fruit_id: u32,
-        world_time_s: f64,
-    },
-    Displaced {
-        fruit_id: u32,
-        delta_base_mm: [f64; 3],
-        world_time_s: f64,
-    },
-    Damaged {
-        fruit_id: u32,
-        world_time_s: f64,
-    },
-}
+/// What happened to the field, for the ground-truth event log (one JSON object a line, tagged
+/// by `event`): the harvest physics' events, with what hit what.
+pub type FieldEvent = PhysicsEvent;
 
 /// A world shared between threads, with its clock.
 #[derive(Clone)]
@@ -153,44 +139,41 @@ impl FieldModel for SimField {
             .collect()
     }
 
+    fn solids(&self) -> Vec<PlantSolid> {
+        let t = self.live.time_s();
+        self.live.lock().solids_now(t)
+    }
+
     fn mark_harvested(&mut self, fruit_id: u64) {
         let Ok(id) = u32::try_from(fruit_id) else { return };
-        let t = self.live.time_s();
         match self.live.lock().mark_harvested(id) {
-            Ok(()) => {
-                log::info!("fruit {id} harvested");
-                self.live.push_event(FieldEvent::Harvested {
-                    fruit_id: id,
-                    world_time_s: t,
-                });
-            }
+            Ok(()) => log::info!("fruit {id} cut"),
             Err(e) => log::warn!("harvest of fruit {id} ignored: {e}"),
         }
     }
 
     fn displace(&mut self, fruit_id: u64, delta_base_mm: [f64; 3]) {
         let Ok(id) = u32::try_from(fruit_id) else { return };
-        let t = self.live.time_s();
-        match self.live.lock().displace(id, delta_base_mm) {
-            Ok(()) => self.live.push_event(FieldEvent::Displaced {
-                fruit_id: id,
-                delta_base_mm,
-                world_time_s: t,
-            }),
-            Err(e) => log::warn!("push of fruit {id} ignored: {e}"),
+        if let Err(e) = self.live.lock().displace(id, delta_base_mm) {
+            log::warn!("push of fruit {id} ignored: {e}");
         }
     }
 
-    fn damage(&mut self, fruit_id: u64) {
-        let Ok(id) = u32::try_from(fruit_id) else { return };
-        let t = self.live.time_s();
-        match self.live.lock().mark_damaged(id) {
-            Ok(()) => self.live.push_event(FieldEvent::Damaged {
-                fruit_id: id,
-                world_time_s: t,
-            }),
-            Err(e) => log::warn!("damage at fruit {id} ignored: {e}"),
+    fn now_s(&self) -> f64 {
+        self.live.time_s()
+    }
+
+    fn record(&mut self, event: &PhysicsEvent) {
+        if let PhysicsEvent::Damaged {
+            target_fruit_id: Some(id),
+            ..
+        } = event
+        {
+            if let Ok(id) = u32::try_from(*id) {
+                let _ = self.live.lock().mark_damaged(id);
+            }
         }
+        self.live.push_event(event.clone());
     }
 }
 
@@ -256,8 +239,17 @@ mod tests {
         assert_eq!(s.fruit_offset_mm[js[0].fruit_id as usize - 1], [0.0, 0.0, 20.0]);
         assert_eq!(s.world_time_ns, 2_000_000_000);
         assert_eq!(s.flags & SIM_FLAG_ARM_IN_MOTION, SIM_FLAG_ARM_IN_MOTION);
+        // Events are the physics' to say: changing the world records none by itself.
+        assert!(live.take_events().is_empty());
+        field.record(&PhysicsEvent::Harvested {
+            fruit_id: js[1].fruit_id,
+            world_time_s: field.now_s(),
+        });
         let ev = live.take_events();
-        assert_eq!(ev.len(), 2);
+        assert_eq!(ev.len(), 1);
+        assert!(
+            matches!(ev[0], PhysicsEvent::Harvested { world_time_s, .. } if (world_time_s - 2.0).abs() < 1e-9)
+        );
         assert!(field.junctions()[1].harvested);
         // The displaced junction moved by the push (sway is the same at the same time).
         let moved = field.junctions()[0].position_base_mm[2] - js[0].position_base_mm[2];

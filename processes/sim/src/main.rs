@@ -80,11 +80,7 @@ fn run(config: &pepper_config::Config) -> anyhow::Result<()> {
     );
     let pose = fr5.pose_handle();
     let physics = Arc::new(Mutex::new(HarvestPhysics::new(
-        HarvestPhysicsConfig {
-            basket_center_mm: arm.basket_center_mm,
-            seed: config.sim.seed,
-            ..HarvestPhysicsConfig::default()
-        },
+        HarvestPhysicsConfig::from_config(config),
         Box::new(live.field()),
     )));
     let jaw_pose = pose.clone();
@@ -107,7 +103,7 @@ fn run(config: &pepper_config::Config) -> anyhow::Result<()> {
         link.display()
     );
 
-    let result = serve(config, ns, &live, &pose);
+    let result = serve(config, ns, &live, &pose, &physics);
     unlink_serial_device(&link, &pty);
     let counts = physics.lock().map(|p| p.counts()).ok();
     log::info!("harvest physics at exit: {counts:?}");
@@ -121,6 +117,7 @@ fn serve(
     ns: &str,
     live: &LiveWorld,
     pose: &pepper_sim::emulators::Fr5PoseHandle,
+    physics: &Mutex<HarvestPhysics>,
 ) -> anyhow::Result<()> {
     let node = create_node(StageId::Sim)?;
     let publisher = MessagePublisher::<SimWorldState>::new(&node, &services::sim_world(ns))?;
@@ -156,6 +153,11 @@ fn serve(
         }
         runtime.tick();
         let snap = pose.snapshot();
+        // The solids follow every motion the arm executed since the last tick.
+        physics
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .sweep(&pose.base_T_tool());
         sequence += 1;
         let msg = live.state_message(pose.base_T_tool_row_major(), snap.moving, sequence);
         publisher.publish(&msg)?;

@@ -6,6 +6,8 @@
 //! the emulators can each build the same field and exchange only [`WorldUpdate`]s.
 
 use crate::camera::CameraModel;
+use crate::contact::{Capsule, PlantElement, PlantSolid};
+use crate::envelope::WorkingEnvelope;
 use crate::light::Light;
 use crate::math::{self, Pose, Vec3};
 use crate::scene::{Motion, Owner, PartKind, Scene};
@@ -211,6 +213,8 @@ pub struct WorldSpec {
     pub tool_T_camera_true: Pose,
     /// Vary the light around the period's nominal (dataset images); off for fixed scenes.
     pub vary_light: bool,
+    /// Where the arm can pick (`sim.layout = "envelope"` places the pots inside it).
+    pub envelope: WorkingEnvelope,
 }
 
 impl WorldSpec {
@@ -223,6 +227,7 @@ impl WorldSpec {
             design_base_T_tool: Pose::from_xyz_rxryrz_deg(cfg.arm.initial_pose),
             tool_T_camera_true: Pose::from_matrix(&cfg.sim.tool_T_camera_true)?,
             vary_light: false,
+            envelope: WorkingEnvelope::from_arm(&cfg.arm),
         })
     }
 
@@ -232,11 +237,22 @@ impl WorldSpec {
     }
 }
 
+/// One capsule of a rendered part, at rest (base frame); it moves with its part.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RestSolid {
+    pub element: PlantElement,
+    pub part: usize,
+    pub capsule: Capsule,
+}
+
 /// The field: geometry, plants, fruit, light, wind, background and the shared state.
 #[derive(Debug, Clone)]
 pub struct World {
     pub spec: WorldSpec,
     pub scene: Scene,
+    /// The plant as capsules at rest (skeletons of stems, branches, twigs, peduncles, leaves and
+    /// fruit bodies), for contact with the end-effector ([`World::solids_now`]).
+    pub solids: Vec<RestSolid>,
     pub plants: Vec<Plant>,
     pub fruits: Vec<Fruit>,
     pub channels: Vec<Channel>,
@@ -308,6 +324,36 @@ impl World {
         }
         pose.t = math::add(pose.t, extra);
         pose
+    }
+
+    /// The plant's solids where they are at world time `t` (sway, pushes and plant offsets
+    /// included), without hidden parts (harvested fruit, cleared leaves).
+    pub fn solids_now(&self, t: f64) -> Vec<PlantSolid> {
+        self.solids
+            .iter()
+            .filter(|s| s.part < self.scene.parts.len() && !self.part_hidden(s.part))
+            .map(|s| {
+                let pose = self.part_pose(s.part, t);
+                let (plant, fruit_id) = match self.scene.parts[s.part].owner {
+                    Owner::Plant(p) => (p, None),
+                    Owner::Fruit(f) => (
+                        self.fruits.get(f as usize).map(|f| f.plant).unwrap_or(0),
+                        self.fruits.get(f as usize).map(|f| f.id),
+                    ),
+                };
+                PlantSolid {
+                    element: s.element,
+                    plant,
+                    fruit_id,
+                    part: s.part,
+                    capsule: Capsule {
+                        a: pose.apply(s.capsule.a),
+                        b: pose.apply(s.capsule.b),
+                        radius_mm: s.capsule.radius_mm,
+                    },
+                }
+            })
+            .collect()
     }
 
     /// True for parts that are not drawn (harvested fruit, cleared leaves).

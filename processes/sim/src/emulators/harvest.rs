@@ -1,18 +1,32 @@
-//! Harvest physics: what happens to the plant when the jaws close and open.
+//! Harvest physics: what a pick does to the plant, from contact geometry alone.
 //!
-//! The rule: a close succeeds when the jaws enclose the true junction (calyx-peduncle
-//! point) within tolerances in the tool frame (the jaws close along tool X, tool Z is the
-//! approach axis). The approach can hit leaves or neighbouring stems, more often at higher
-//! occlusion: that damages the plant or pushes the fruit away (paper Figures 18-19). A
-//! fruit released above the basket is harvested and counted.
+//! The end-effector and the wrist link are capsules in the TCP frame
+//! ([`crate::contact::EffectorGeometry`]); the plant is capsules along the skeletons of the
+//! parts the renderer draws. [`HarvestPhysics::sweep`] follows the true tool pose the FR5
+//! emulator executes (every motion: approach to P, advance, retreat, unload, return home) in
+//! steps of `sweep_step_mm`; at each step:
+//! - a stem, branch or peduncle pressed deeper than `strike_tolerance_mm` by a rigid part is
+//!   damaged;
+//! - a fruit body touched is pushed out of the part (it stays moved, the renders show it); a
+//!   push beyond `fruit_swing_limit_mm` tears its peduncle (damage);
+//! - a leaf touched bends out of the way (an event, not damage).
 //!
-//! The world is behind [`FieldModel`]: [`InMemoryField`] serves tests; the simulated world
-//! implements the same trait.
+//! A close grips when the true junction lies inside the jaws' capture box (across: the gap
+//! less the peduncle, vertically: the blade height, along the approach: `capture_depth_mm`);
+//! within `partial_grip_margin_mm` of its edge the fruit is cut but slips (a drop); anything
+//! else caught between the blades is damaged. A fruit released above the basket is harvested.
+//! No rate, and nothing that depends on the occlusion level, is in here: the level only
+//! changes what geometry stands in the way.
+//!
+//! Events are attributed to the pick's target (the fruit the close gripped, or the junction
+//! nearest the jaws when it missed) and handed to the [`FieldModel`] once known.
 
 use super::stm32::JawHook;
+use crate::contact::{
+    self, Capsule, EffectorGeometry, EffectorPart, EffectorSolid, PlantElement, PlantSolid,
+};
 use nalgebra::{Isometry3, Point3, Vector3};
-use rand::{Rng, SeedableRng};
-use rand_chacha::ChaCha8Rng;
+use std::collections::{BTreeMap, BTreeSet};
 use std::sync::{Arc, Mutex};
 
 /// One fruit's junction, as the world knows it (ground truth).
@@ -30,33 +44,176 @@ pub struct Junction {
 pub trait FieldModel: Send {
     /// Every junction, harvested or not.
     fn junctions(&self) -> Vec<Junction>;
-    /// The fruit left the plant and lies in the basket.
+    /// The plant's solids where they are now (a field without geometry has none).
+    fn solids(&self) -> Vec<PlantSolid>;
+    /// The fruit left the plant (cut): into the basket or lost.
     fn mark_harvested(&mut self, fruit_id: u64);
     /// The fruit (and its junction) moved by this much, base frame mm.
     fn displace(&mut self, fruit_id: u64, delta_base_mm: [f64; 3]);
-    /// The plant near this fruit was damaged (a cut leaf or stem).
-    fn damage(&mut self, fruit_id: u64);
+    /// World time now, s (stamped on events).
+    fn now_s(&self) -> f64;
+    /// One event of the physics (the simulated world logs it and marks damage).
+    fn record(&mut self, event: &PhysicsEvent);
 }
 
-/// A plain list of junctions, with the damage it received.
+/// Which motion of the pick cycle a contact happened in, as the physics can tell it from the
+/// jaws: before the close (to P and the advance), the close, after it (retreat and unload),
+/// after the release (return home).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PickStage {
+    Approach,
+    Close,
+    Retreat,
+    ReturnHome,
+}
+
+impl PickStage {
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Approach => "approach",
+            Self::Close => "close",
+            Self::Retreat => "retreat",
+            Self::ReturnHome => "return_home",
+        }
+    }
+}
+
+/// Why a cut fruit did not reach the basket.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DropCause {
+    /// The junction sat at the edge of the capture box: cut, but not held.
+    PartialGrip,
+    /// Released away from the basket.
+    ReleasedAway,
+}
+
+/// What the physics did, with what hit what. `target_fruit_id` is the pick's fruit.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+#[serde(tag = "event", rename_all = "snake_case")]
+pub enum PhysicsEvent {
+    /// Cut and released above the basket.
+    Harvested { fruit_id: u64, world_time_s: f64 },
+    /// Cut and lost.
+    Dropped {
+        fruit_id: u64,
+        cause: DropCause,
+        world_time_s: f64,
+    },
+    /// The jaws closed with no junction in the capture box; the nearest junction (within the
+    /// approach radius) in the tool frame, when there was one.
+    Missed {
+        target_fruit_id: Option<u64>,
+        junction_in_tool_mm: Option<[f64; 3]>,
+        world_time_s: f64,
+    },
+    Damaged {
+        target_fruit_id: Option<u64>,
+        part: EffectorPart,
+        element: PlantElement,
+        plant: u32,
+        /// The fruit the struck peduncle or body belongs to.
+        struck_fruit_id: Option<u64>,
+        penetration_mm: f64,
+        stage: PickStage,
+        point_base_mm: [f64; 3],
+        world_time_s: f64,
+    },
+    Pushed {
+        target_fruit_id: Option<u64>,
+        part: EffectorPart,
+        pushed_fruit_id: u64,
+        penetration_mm: f64,
+        /// The push so far in this pick, base frame.
+        delta_base_mm: [f64; 3],
+        stage: PickStage,
+        world_time_s: f64,
+    },
+    LeafBent {
+        target_fruit_id: Option<u64>,
+        part: EffectorPart,
+        plant: u32,
+        penetration_mm: f64,
+        stage: PickStage,
+        world_time_s: f64,
+    },
+}
+
+impl PhysicsEvent {
+    fn set_target(&mut self, t: Option<u64>) {
+        match self {
+            Self::Damaged { target_fruit_id, .. }
+            | Self::Pushed { target_fruit_id, .. }
+            | Self::LeafBent { target_fruit_id, .. }
+            | Self::Missed { target_fruit_id, .. } => *target_fruit_id = t,
+            _ => {}
+        }
+    }
+
+    fn deepen(&mut self, pen: f64, push: Option<[f64; 3]>) {
+        match self {
+            Self::Damaged { penetration_mm, .. } | Self::LeafBent { penetration_mm, .. } => {
+                *penetration_mm = penetration_mm.max(pen)
+            }
+            Self::Pushed {
+                penetration_mm,
+                delta_base_mm,
+                ..
+            } => {
+                *penetration_mm = penetration_mm.max(pen);
+                if let Some(d) = push {
+                    for (a, b) in delta_base_mm.iter_mut().zip(d) {
+                        *a += b;
+                    }
+                }
+            }
+            _ => {}
+        }
+    }
+}
+
+/// A plain list of junctions (and optionally solids), with what it received.
 #[derive(Debug, Clone, Default)]
 pub struct InMemoryField {
     pub junctions: Vec<Junction>,
-    pub damaged: Vec<u64>,
+    pub solids: Vec<PlantSolid>,
+    pub events: Vec<PhysicsEvent>,
 }
 
 impl InMemoryField {
     pub fn new(junctions: Vec<Junction>) -> Self {
         Self {
             junctions,
-            damaged: Vec::new(),
+            ..Default::default()
         }
+    }
+
+    pub fn damaged(&self) -> Vec<&PhysicsEvent> {
+        self.events
+            .iter()
+            .filter(|e| matches!(e, PhysicsEvent::Damaged { .. }))
+            .collect()
     }
 }
 
 impl FieldModel for InMemoryField {
     fn junctions(&self) -> Vec<Junction> {
         self.junctions.clone()
+    }
+
+    fn solids(&self) -> Vec<PlantSolid> {
+        let gone: BTreeSet<u32> = self
+            .junctions
+            .iter()
+            .filter(|j| j.harvested)
+            .filter_map(|j| u32::try_from(j.fruit_id).ok())
+            .collect();
+        self.solids
+            .iter()
+            .filter(|s| s.fruit_id.is_none_or(|f| !gone.contains(&f)))
+            .copied()
+            .collect()
     }
 
     fn mark_harvested(&mut self, fruit_id: u64) {
@@ -71,96 +228,154 @@ impl FieldModel for InMemoryField {
                 *p += dv;
             }
         }
+        for s in self
+            .solids
+            .iter_mut()
+            .filter(|s| s.fruit_id.map(u64::from) == Some(fruit_id))
+        {
+            for k in 0..3 {
+                s.capsule.a[k] += d[k];
+                s.capsule.b[k] += d[k];
+            }
+        }
     }
 
-    fn damage(&mut self, fruit_id: u64) {
-        self.damaged.push(fruit_id);
+    fn now_s(&self) -> f64 {
+        0.0
+    }
+
+    fn record(&mut self, event: &PhysicsEvent) {
+        self.events.push(event.clone());
     }
 }
 
 #[derive(Debug, Clone)]
 pub struct HarvestPhysicsConfig {
+    pub effector: EffectorGeometry,
+    pub strike_tolerance_mm: f64,
+    pub fruit_swing_limit_mm: f64,
     /// Peduncle diameter: the jaws stop at this width on a grip.
     pub peduncle_width_mm: f64,
-    /// Half-height of the jaw blades (tool Y): the junction must lie within it.
-    pub jaw_half_height_mm: f64,
-    /// Along the approach axis (tool Z): how far the junction may sit before/behind the
-    /// jaw line.
-    pub jaw_depth_tol_mm: f64,
-    /// Probability per approach that the head pushes the target away, by occlusion level.
-    pub push_probability: [f64; 4],
-    /// How far a push moves the fruit, mm (uniform in this range, across the approach axis).
-    pub push_distance_mm: (f64, f64),
-    /// Probability per approach of plant damage, by occlusion level (paper Table 7 damage
-    /// rates: 11.11, 34.48, 51.49, 75.00 %).
-    pub damage_probability: [f64; 4],
-    /// Junctions this close to the jaws count as being approached.
+    /// Along the approach axis (tool Z): how far the junction may sit before/behind the jaw
+    /// line.
+    pub capture_depth_mm: f64,
+    pub partial_grip_margin_mm: f64,
+    pub sweep_step_mm: f64,
+    /// A missed close names the junction this near the jaws as the pick's target.
     pub approach_radius_mm: f64,
     pub basket_center_mm: [f64; 3],
     /// A fruit released within this horizontal radius of the basket centre, above it,
     /// lands in the basket.
     pub basket_radius_mm: f64,
-    pub seed: u64,
+    /// The initial pose's position (TCP): arriving there ends a pick.
+    pub home_tcp_mm: [f64; 3],
+}
+
+impl HarvestPhysicsConfig {
+    pub fn from_config(cfg: &pepper_config::Config) -> Self {
+        let c = &cfg.sim.contact;
+        let t = &cfg.sim.tool_T_camera_true;
+        let tool_len = cfg.arm.tcp_in_flange_mm.iter().map(|x| x * x).sum::<f64>().sqrt();
+        let p = cfg.arm.initial_pose;
+        Self {
+            effector: EffectorGeometry {
+                open_width_mm: cfg.effector.open_width_mm,
+                jaw_length_mm: c.jaw_length_mm,
+                finger_length_mm: c.finger_length_mm,
+                jaw_height_mm: c.jaw_height_mm,
+                jaw_thickness_mm: c.jaw_thickness_mm,
+                body_width_mm: c.body_width_mm,
+                flange_to_tcp_mm: tool_len,
+                camera_size_mm: c.camera_housing_mm,
+                camera_in_tcp_mm: [t[3], t[7], t[11]],
+                wrist_diameter_mm: c.wrist_diameter_mm,
+                wrist_length_mm: c.wrist_length_mm,
+            },
+            strike_tolerance_mm: c.strike_tolerance_mm,
+            fruit_swing_limit_mm: c.fruit_swing_limit_mm,
+            peduncle_width_mm: c.peduncle_width_mm,
+            capture_depth_mm: c.capture_depth_mm,
+            partial_grip_margin_mm: c.partial_grip_margin_mm,
+            sweep_step_mm: c.sweep_step_mm,
+            approach_radius_mm: 60.0,
+            basket_center_mm: cfg.arm.basket_center_mm,
+            basket_radius_mm: 150.0,
+            home_tcp_mm: [p[0], p[1], p[2]],
+        }
+    }
 }
 
 impl Default for HarvestPhysicsConfig {
     fn default() -> Self {
-        Self {
-            peduncle_width_mm: 6.0,
-            jaw_half_height_mm: 8.0,
-            jaw_depth_tol_mm: 10.0,
-            push_probability: [0.03, 0.08, 0.25, 0.40],
-            push_distance_mm: (15.0, 35.0),
-            damage_probability: [0.1111, 0.3448, 0.5149, 0.75],
-            approach_radius_mm: 60.0,
-            basket_center_mm: [-100.0, 280.0, 200.0],
-            basket_radius_mm: 150.0,
-            seed: 1,
-        }
+        Self::from_config(&pepper_config::Config::default())
     }
 }
 
 /// What one close did.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct CloseEvent {
-    /// The junction the jaws approached, if any was near.
+    /// The pick's target: the gripped junction, or the nearest one when nothing was gripped.
     pub approached: Option<u64>,
-    pub pushed: bool,
     pub damaged: bool,
     /// Gripped (and cut): the fruit now hangs in the jaws.
     pub gripped: Option<u64>,
+    /// Cut but slipped out of a partial grip.
+    pub slipped: Option<u64>,
 }
 
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct HarvestCounts {
     pub in_basket: u64,
-    /// Released away from the basket.
+    /// Cut and lost (partial grip, or released away from the basket).
     pub dropped: u64,
     pub grips: u64,
     pub missed_closes: u64,
     pub pushes: u64,
     pub damage_events: u64,
+    pub leaves_bent: u64,
+}
+
+/// A contact event waiting for its pick's target, keyed so one strike is one event.
+struct Pending {
+    key: (EffectorPart, usize, u8),
+    event: PhysicsEvent,
+    targeted: bool,
 }
 
 /// The harvest physics over a field and a source of the true tool pose.
 pub struct HarvestPhysics {
     cfg: HarvestPhysicsConfig,
+    tool: Vec<EffectorSolid>,
     field: Box<dyn FieldModel>,
-    rng: ChaCha8Rng,
     held: Option<u64>,
     counts: HarvestCounts,
     events: Vec<CloseEvent>,
+    last_pose: Option<Isometry3<f64>>,
+    stage: PickStage,
+    target: Option<u64>,
+    pending: Vec<Pending>,
+    /// This pick's push per fruit so far, and the fruit whose peduncle tore.
+    swing: BTreeMap<u64, Vector3<f64>>,
+    torn: BTreeSet<u64>,
+    recorded: Vec<PhysicsEvent>,
 }
 
 impl HarvestPhysics {
     pub fn new(cfg: HarvestPhysicsConfig, field: Box<dyn FieldModel>) -> Self {
         Self {
-            rng: ChaCha8Rng::seed_from_u64(cfg.seed),
+            tool: cfg.effector.solids(),
             cfg,
             field,
             held: None,
             counts: HarvestCounts::default(),
             events: Vec::new(),
+            last_pose: None,
+            stage: PickStage::Approach,
+            target: None,
+            pending: Vec::new(),
+            swing: BTreeMap::new(),
+            torn: BTreeSet::new(),
+            recorded: Vec::new(),
         }
     }
 
@@ -180,17 +395,173 @@ impl HarvestPhysics {
         self.held
     }
 
+    pub fn stage(&self) -> PickStage {
+        self.stage
+    }
+
     fn in_tool(base_T_tool: &Isometry3<f64>, p: &[f64; 3]) -> Vector3<f64> {
         (base_T_tool.inverse() * Point3::new(p[0], p[1], p[2])).coords
     }
 
-    fn encloses(&self, base_T_tool: &Isometry3<f64>, p: &[f64; 3], open_width_mm: f64) -> bool {
+    /// How far inside the capture box a junction is (negative: outside), mm.
+    fn capture_margin(&self, base_T_tool: &Isometry3<f64>, p: &[f64; 3], open_width_mm: f64) -> f64 {
         let t = Self::in_tool(base_T_tool, p);
         let half_gap = (open_width_mm - self.cfg.peduncle_width_mm) / 2.0;
-        half_gap > 0.0
-            && t.x.abs() <= half_gap
-            && t.y.abs() <= self.cfg.jaw_half_height_mm
-            && t.z.abs() <= self.cfg.jaw_depth_tol_mm
+        if half_gap <= 0.0 {
+            return -1.0;
+        }
+        (half_gap - t.x.abs())
+            .min(self.cfg.effector.jaw_height_mm / 2.0 - t.y.abs())
+            .min(self.cfg.capture_depth_mm - t.z.abs())
+    }
+
+    /// Queues (or deepens) a contact event of this pick.
+    fn note(
+        &mut self,
+        key: (EffectorPart, usize, u8),
+        pen: f64,
+        push: Option<[f64; 3]>,
+        make: impl FnOnce(f64) -> PhysicsEvent,
+    ) {
+        if let Some(p) = self.pending.iter_mut().find(|p| p.key == key) {
+            p.event.deepen(pen, push);
+            return;
+        }
+        let mut event = make(self.field.now_s());
+        let targeted = self.stage != PickStage::Approach;
+        if targeted {
+            event.set_target(self.target);
+        }
+        match &event {
+            PhysicsEvent::Damaged { .. } => self.counts.damage_events += 1,
+            PhysicsEvent::Pushed { .. } => self.counts.pushes += 1,
+            PhysicsEvent::LeafBent { .. } => self.counts.leaves_bent += 1,
+            _ => {}
+        }
+        self.pending.push(Pending { key, event, targeted });
+    }
+
+    fn flush(&mut self) {
+        for p in std::mem::take(&mut self.pending) {
+            let mut e = p.event;
+            if !p.targeted {
+                e.set_target(self.target);
+            }
+            self.record(&e);
+        }
+    }
+
+    /// The tool moved to `base_T_tool` (the true TCP pose): sweeps the solids along the path
+    /// from the last pose and applies every contact.
+    pub fn sweep(&mut self, base_T_tool: &Isometry3<f64>) {
+        let Some(from) = self.last_pose.replace(*base_T_tool) else {
+            return;
+        };
+        let moved = (base_T_tool.translation.vector - from.translation.vector).norm();
+        let turned = (base_T_tool.rotation * from.rotation.inverse()).angle();
+        if moved < 1e-6 && turned < 1e-9 {
+            return;
+        }
+        let mut solids = self.field.solids();
+        for pose in contact::sweep_poses(&from, base_T_tool, self.cfg.sweep_step_mm) {
+            for c in contact::contacts(&self.tool, &pose, &solids) {
+                let s = solids[c.solid];
+                self.apply_contact(&c, &s, &mut solids);
+            }
+        }
+        let home = Vector3::from(self.cfg.home_tcp_mm);
+        if self.stage != PickStage::Approach && (base_T_tool.translation.vector - home).norm() < 5.0 {
+            // Back at the initial pose: the pick is over.
+            self.flush();
+            self.stage = PickStage::Approach;
+            self.target = None;
+            self.swing.clear();
+        }
+    }
+
+    fn apply_contact(&mut self, c: &contact::Contact, s: &PlantSolid, solids: &mut [PlantSolid]) {
+        let stage = self.stage;
+        let fruit = s.fruit_id.map(u64::from);
+        if fruit.is_some() && fruit == self.held {
+            // The fruit in the jaws moves with them.
+            return;
+        }
+        match s.element {
+            PlantElement::Leaf => self.note((c.part, s.part, 0), c.penetration_mm, None, |t| {
+                PhysicsEvent::LeafBent {
+                    target_fruit_id: None,
+                    part: c.part,
+                    plant: s.plant,
+                    penetration_mm: c.penetration_mm,
+                    stage,
+                    world_time_s: t,
+                }
+            }),
+            PlantElement::Fruit => {
+                let Some(id) = fruit else { return };
+                if self.torn.contains(&id) {
+                    return;
+                }
+                let push = Vector3::from(c.normal) * c.penetration_mm;
+                let so_far = self.swing.get(&id).copied().unwrap_or_else(Vector3::zeros);
+                if (so_far + push).norm() > self.cfg.fruit_swing_limit_mm {
+                    // Pushed past what its peduncle allows: torn.
+                    self.torn.insert(id);
+                    self.note((c.part, s.part, 1), c.penetration_mm, None, |t| {
+                        PhysicsEvent::Damaged {
+                            target_fruit_id: None,
+                            part: c.part,
+                            element: PlantElement::Peduncle,
+                            plant: s.plant,
+                            struck_fruit_id: Some(id),
+                            penetration_mm: c.penetration_mm,
+                            stage,
+                            point_base_mm: c.point_mm,
+                            world_time_s: t,
+                        }
+                    });
+                    return;
+                }
+                self.swing.insert(id, so_far + push);
+                let d = [push.x, push.y, push.z];
+                self.field.displace(id, d);
+                for o in solids.iter_mut().filter(|o| o.fruit_id == s.fruit_id) {
+                    for k in 0..3 {
+                        o.capsule.a[k] += d[k];
+                        o.capsule.b[k] += d[k];
+                    }
+                }
+                self.note((c.part, s.part, 2), c.penetration_mm, Some(d), |t| {
+                    PhysicsEvent::Pushed {
+                        target_fruit_id: None,
+                        part: c.part,
+                        pushed_fruit_id: id,
+                        penetration_mm: c.penetration_mm,
+                        delta_base_mm: d,
+                        stage,
+                        world_time_s: t,
+                    }
+                });
+            }
+            PlantElement::MainStem | PlantElement::Branch | PlantElement::Peduncle => {
+                if c.penetration_mm <= self.cfg.strike_tolerance_mm {
+                    return;
+                }
+                self.note((c.part, s.part, 1), c.penetration_mm, None, |t| {
+                    PhysicsEvent::Damaged {
+                        target_fruit_id: None,
+                        part: c.part,
+                        element: s.element,
+                        plant: s.plant,
+                        struck_fruit_id: fruit,
+                        penetration_mm: c.penetration_mm,
+                        stage,
+                        point_base_mm: c.point_mm,
+                        world_time_s: t,
+                    }
+                });
+            }
+        }
     }
 
     /// The jaws close at `base_T_tool` from `open_width_mm`. Returns the width at which they
@@ -200,57 +571,56 @@ impl HarvestPhysics {
             // Already holding a fruit: the jaws stop on its peduncle again.
             return Some(self.cfg.peduncle_width_mm);
         }
-        let mut ev = CloseEvent {
-            approached: None,
-            pushed: false,
-            damaged: false,
-            gripped: None,
-        };
+        self.sweep(base_T_tool);
         let live: Vec<Junction> = self
             .field
             .junctions()
             .into_iter()
             .filter(|j| !j.harvested)
             .collect();
+        let dist = |j: &Junction| Self::in_tool(base_T_tool, &j.position_base_mm).norm();
+        let inside = live
+            .iter()
+            .map(|j| {
+                (
+                    j,
+                    self.capture_margin(base_T_tool, &j.position_base_mm, open_width_mm),
+                )
+            })
+            .filter(|(_, m)| *m >= 0.0)
+            .min_by(|a, b| dist(a.0).total_cmp(&dist(b.0)));
         let nearest = live
             .iter()
-            .map(|j| (j, Self::in_tool(base_T_tool, &j.position_base_mm).norm()))
+            .map(|j| (j, dist(j)))
             .filter(|(_, d)| *d <= self.cfg.approach_radius_mm)
-            .min_by(|a, b| a.1.total_cmp(&b.1));
-        if let Some((j, _)) = nearest {
-            ev.approached = Some(j.fruit_id);
-            let level = usize::from(j.occlusion.min(3));
-            if self.rng.random::<f64>() < self.cfg.damage_probability[level] {
-                self.field.damage(j.fruit_id);
-                ev.damaged = true;
-                self.counts.damage_events += 1;
+            .min_by(|a, b| a.1.total_cmp(&b.1))
+            .map(|(j, _)| *j);
+        let target = inside.map(|(j, _)| *j).or(nearest);
+        self.target = target.map(|j| j.fruit_id);
+        self.stage = PickStage::Close;
+        let damage_before = self.counts.damage_events;
+        self.jaws_close_on(base_T_tool, open_width_mm, inside.map(|(j, _)| j.fruit_id));
+        let mut ev = CloseEvent {
+            approached: self.target,
+            damaged: false,
+            gripped: None,
+            slipped: None,
+        };
+        let out = match inside {
+            Some((j, margin)) if margin < self.cfg.partial_grip_margin_mm => {
+                // Cut at a blade's edge: the fruit falls.
+                self.field.mark_harvested(j.fruit_id);
+                let now = self.field.now_s();
+                self.record(&PhysicsEvent::Dropped {
+                    fruit_id: j.fruit_id,
+                    cause: DropCause::PartialGrip,
+                    world_time_s: now,
+                });
+                self.counts.dropped += 1;
+                ev.slipped = Some(j.fruit_id);
+                None
             }
-            if self.rng.random::<f64>() < self.cfg.push_probability[level] {
-                // Pushed across the approach axis, in a random direction.
-                let ang = self.rng.random::<f64>() * std::f64::consts::TAU;
-                let (lo, hi) = self.cfg.push_distance_mm;
-                let dist = lo + self.rng.random::<f64>() * (hi - lo).max(0.0);
-                let d_tool = Vector3::new(ang.cos() * dist, ang.sin() * dist, 0.0);
-                let d = base_T_tool.rotation * d_tool;
-                self.field.displace(j.fruit_id, [d.x, d.y, d.z]);
-                ev.pushed = true;
-                self.counts.pushes += 1;
-            }
-        }
-        // Enclosure is judged on the junctions where they are now (after any push).
-        let gripped = self
-            .field
-            .junctions()
-            .into_iter()
-            .filter(|j| !j.harvested)
-            .filter(|j| self.encloses(base_T_tool, &j.position_base_mm, open_width_mm))
-            .min_by(|a, b| {
-                let da = Self::in_tool(base_T_tool, &a.position_base_mm).norm();
-                let db = Self::in_tool(base_T_tool, &b.position_base_mm).norm();
-                da.total_cmp(&db)
-            });
-        let out = match gripped {
-            Some(j) => {
+            Some((j, _)) => {
                 self.held = Some(j.fruit_id);
                 ev.gripped = Some(j.fruit_id);
                 self.counts.grips += 1;
@@ -258,27 +628,107 @@ impl HarvestPhysics {
             }
             None => {
                 self.counts.missed_closes += 1;
+                let now = self.field.now_s();
+                self.record(&PhysicsEvent::Missed {
+                    target_fruit_id: self.target,
+                    junction_in_tool_mm: nearest.map(|j| {
+                        let t = Self::in_tool(base_T_tool, &j.position_base_mm);
+                        [t.x, t.y, t.z]
+                    }),
+                    world_time_s: now,
+                });
                 None
             }
         };
+        ev.damaged = self.counts.damage_events > damage_before || self.pending_damage();
+        self.flush();
+        self.stage = PickStage::Retreat;
         self.events.push(ev);
         out
     }
 
+    fn record(&mut self, e: &PhysicsEvent) {
+        self.field.record(e);
+        self.recorded.push(e.clone());
+    }
+
+    /// Every event handed to the field so far.
+    pub fn recorded(&self) -> &[PhysicsEvent] {
+        &self.recorded
+    }
+
+    fn pending_damage(&self) -> bool {
+        self.pending
+            .iter()
+            .any(|p| matches!(p.event, PhysicsEvent::Damaged { .. }))
+    }
+
+    /// Whatever lies between the blades as they close, other than the gripped fruit's own
+    /// peduncle and body, is cut or crushed.
+    fn jaws_close_on(&mut self, base_T_tool: &Isometry3<f64>, open_width_mm: f64, gripped: Option<u64>) {
+        let g = &self.cfg.effector;
+        let r = (g.jaw_height_mm / 2.0).min(g.jaw_length_mm / 4.0);
+        let w = open_width_mm / 2.0;
+        let gap: Vec<EffectorSolid> = [-g.jaw_length_mm / 4.0, g.jaw_length_mm / 4.0]
+            .iter()
+            .map(|z| EffectorSolid {
+                part: EffectorPart::Jaws,
+                capsule: Capsule {
+                    a: [-w + r.min(w), 0.0, *z],
+                    b: [w - r.min(w), 0.0, *z],
+                    radius_mm: r,
+                },
+            })
+            .collect();
+        let solids = self.field.solids();
+        for c in contact::contacts(&gap, base_T_tool, &solids) {
+            let s = solids[c.solid];
+            let own = gripped.is_some() && s.fruit_id.map(u64::from) == gripped;
+            if own && matches!(s.element, PlantElement::Peduncle | PlantElement::Fruit) {
+                continue;
+            }
+            let fruit = s.fruit_id.map(u64::from);
+            self.note((EffectorPart::Jaws, s.part, 3), c.penetration_mm, None, |t| {
+                PhysicsEvent::Damaged {
+                    target_fruit_id: None,
+                    part: EffectorPart::Jaws,
+                    element: s.element,
+                    plant: s.plant,
+                    struck_fruit_id: fruit,
+                    penetration_mm: c.penetration_mm,
+                    stage: PickStage::Close,
+                    point_base_mm: c.point_mm,
+                    world_time_s: t,
+                }
+            });
+        }
+    }
+
     /// The jaws open at `base_T_tool`: a held fruit falls; into the basket when above it.
     pub fn release(&mut self, base_T_tool: &Isometry3<f64>) {
+        self.sweep(base_T_tool);
         let Some(id) = self.held.take() else { return };
         let p = base_T_tool.translation.vector;
         let c = self.cfg.basket_center_mm;
         let horizontal = ((p.x - c[0]).powi(2) + (p.y - c[1]).powi(2)).sqrt();
+        // Cut either way: it is off the plant.
+        self.field.mark_harvested(id);
+        let now = self.field.now_s();
         if horizontal <= self.cfg.basket_radius_mm && p.z >= c[2] {
-            self.field.mark_harvested(id);
+            self.record(&PhysicsEvent::Harvested {
+                fruit_id: id,
+                world_time_s: now,
+            });
             self.counts.in_basket += 1;
         } else {
-            // Cut but lost: it is off the plant either way.
-            self.field.mark_harvested(id);
+            self.record(&PhysicsEvent::Dropped {
+                fruit_id: id,
+                cause: DropCause::ReleasedAway,
+                world_time_s: now,
+            });
             self.counts.dropped += 1;
         }
+        self.stage = PickStage::ReturnHome;
     }
 }
 
@@ -328,45 +778,114 @@ mod tests {
         Isometry3::from_parts(Translation3::new(p[0], p[1], p[2]), r)
     }
 
-    fn field(occlusion: u8) -> Box<InMemoryField> {
+    fn junction(id: u64, p: [f64; 3]) -> Junction {
+        Junction {
+            fruit_id: id,
+            position_base_mm: p,
+            occlusion: 0,
+            harvested: false,
+        }
+    }
+
+    fn field() -> Box<InMemoryField> {
         Box::new(InMemoryField::new(vec![
-            Junction {
-                fruit_id: 1,
-                position_base_mm: [100.0, 600.0, 400.0],
-                occlusion,
-                harvested: false,
-            },
-            Junction {
-                fruit_id: 2,
-                position_base_mm: [300.0, 600.0, 400.0],
-                occlusion,
-                harvested: false,
-            },
+            junction(1, [100.0, 600.0, 400.0]),
+            junction(2, [300.0, 600.0, 400.0]),
         ]))
     }
 
-    fn no_luck() -> HarvestPhysicsConfig {
-        HarvestPhysicsConfig {
-            push_probability: [0.0; 4],
-            damage_probability: [0.0; 4],
-            ..Default::default()
+    fn solid(
+        element: PlantElement,
+        fruit_id: Option<u32>,
+        part: usize,
+        a: [f64; 3],
+        b: [f64; 3],
+        r: f64,
+    ) -> PlantSolid {
+        PlantSolid {
+            element,
+            plant: 0,
+            fruit_id,
+            part,
+            capsule: Capsule { a, b, radius_mm: r },
+        }
+    }
+
+    /// A plant around fruit 1: its main stem 60 mm behind the junction, its peduncle above
+    /// it, its body below, a leaf off to the side.
+    fn plant() -> InMemoryField {
+        let mut f = InMemoryField::new(vec![junction(1, [100.0, 600.0, 400.0])]);
+        f.solids = vec![
+            solid(
+                PlantElement::MainStem,
+                None,
+                1,
+                [100.0, 660.0, 0.0],
+                [100.0, 660.0, 900.0],
+                6.0,
+            ),
+            solid(
+                PlantElement::Peduncle,
+                Some(1),
+                2,
+                [100.0, 600.0, 430.0],
+                [100.0, 600.0, 404.0],
+                3.0,
+            ),
+            solid(
+                PlantElement::Fruit,
+                Some(1),
+                3,
+                [100.0, 600.0, 370.0],
+                [100.0, 600.0, 320.0],
+                20.0,
+            ),
+            solid(
+                PlantElement::Leaf,
+                None,
+                4,
+                [40.0, 560.0, 400.0],
+                [0.0, 560.0, 400.0],
+                10.0,
+            ),
+        ];
+        f
+    }
+
+    fn physics(f: InMemoryField) -> HarvestPhysics {
+        let mut cfg = HarvestPhysicsConfig::default();
+        // No camera housing in the way of these scripted paths.
+        cfg.effector.camera_in_tcp_mm = [0.0, -300.0, -300.0];
+        HarvestPhysics::new(cfg, Box::new(f))
+    }
+
+    fn events(h: &HarvestPhysics) -> Vec<PhysicsEvent> {
+        h.recorded().to_vec()
+    }
+
+    fn drive(h: &mut HarvestPhysics, path: &[[f64; 3]]) {
+        for p in path {
+            h.sweep(&tool_at(*p));
         }
     }
 
     #[test]
     fn enclosing_the_junction_grips_and_the_basket_counts() {
-        let mut h = HarvestPhysics::new(no_luck(), field(0));
+        let mut h = HarvestPhysics::new(HarvestPhysicsConfig::default(), field());
         assert_eq!(h.close(&tool_at([103.0, 604.0, 398.0]), 25.0), Some(6.0));
         assert_eq!(h.held(), Some(1));
         h.release(&tool_at([-100.0, 280.0, 350.0]));
         assert_eq!(h.counts().in_basket, 1);
         assert!(h.field().junctions()[0].harvested);
         assert!(!h.field().junctions()[1].harvested);
+        assert!(events(&h)
+            .iter()
+            .any(|e| matches!(e, PhysicsEvent::Harvested { fruit_id: 1, .. })));
     }
 
     #[test]
-    fn a_miss_grips_nothing_and_a_far_release_drops() {
-        let mut h = HarvestPhysics::new(no_luck(), field(0));
+    fn a_miss_grips_nothing_a_partial_grip_drops_and_a_far_release_drops() {
+        let mut h = HarvestPhysics::new(HarvestPhysicsConfig::default(), field());
         // 12 mm off across the jaws: outside (25 - 6) / 2 = 9.5 mm.
         assert_eq!(h.close(&tool_at([112.0, 600.0, 400.0]), 25.0), None);
         // 15 mm short along the approach axis.
@@ -374,46 +893,176 @@ mod tests {
         // Jaws not open wider than the peduncle.
         assert_eq!(h.close(&tool_at([100.0, 600.0, 400.0]), 5.0), None);
         assert_eq!(h.counts().missed_closes, 3);
-        assert_eq!(h.close(&tool_at([100.0, 600.0, 400.0]), 25.0), Some(6.0));
-        h.release(&tool_at([400.0, 400.0, 400.0]));
+        let missed = events(&h)
+            .iter()
+            .filter(|e| {
+                matches!(
+                    e,
+                    PhysicsEvent::Missed {
+                        target_fruit_id: Some(1),
+                        ..
+                    }
+                )
+            })
+            .count();
+        assert_eq!(missed, 3);
+        // 9 mm across: inside the box by 0.5 mm, within the partial-grip margin: cut, lost.
+        assert_eq!(h.close(&tool_at([109.0, 600.0, 400.0]), 25.0), None);
         assert_eq!(h.counts().dropped, 1);
+        assert!(h.field().junctions()[0].harvested);
+        assert_eq!(h.close(&tool_at([300.0, 600.0, 400.0]), 25.0), Some(6.0));
+        h.release(&tool_at([400.0, 400.0, 400.0]));
+        assert_eq!(h.counts().dropped, 2);
         assert_eq!(h.counts().in_basket, 0);
+        let ev = events(&h);
+        let dropped = |id: u64, why: DropCause| {
+            ev.iter()
+                .any(|e| matches!(e, PhysicsEvent::Dropped { fruit_id, cause, .. } if *fruit_id == id && *cause == why))
+        };
+        assert!(dropped(1, DropCause::PartialGrip), "{ev:?}");
+        assert!(dropped(2, DropCause::ReleasedAway), "{ev:?}");
     }
 
     #[test]
-    fn occlusion_raises_push_and_damage() {
-        let mut rates = Vec::new();
-        for level in 0..4u8 {
-            let cfg = HarvestPhysicsConfig {
-                seed: 7,
-                ..Default::default()
-            };
-            let mut grips = 0;
-            let mut damage = 0;
-            let n = 400;
-            for k in 0..n {
-                let mut h = HarvestPhysics::new(
-                    HarvestPhysicsConfig {
-                        seed: cfg.seed + k,
-                        ..cfg.clone()
-                    },
-                    field(level),
-                );
-                if h.close(&tool_at([100.0, 600.0, 400.0]), 25.0).is_some() {
-                    grips += 1;
+    fn a_straight_pick_clear_of_the_plant_damages_nothing() {
+        let mut h = physics(plant());
+        // Approach along +Y at the junction height, advance, close, retreat.
+        drive(
+            &mut h,
+            &[
+                [100.0, 400.0, 420.0],
+                [100.0, 500.0, 420.0],
+                [100.0, 500.0, 400.0],
+                [100.0, 600.0, 400.0],
+            ],
+        );
+        assert_eq!(h.close(&tool_at([100.0, 600.0, 400.0]), 25.0), Some(6.0));
+        drive(&mut h, &[[100.0, 500.0, 400.0]]);
+        h.release(&tool_at([-100.0, 280.0, 350.0]));
+        assert_eq!(h.counts().damage_events, 0, "{:?}", events(&h));
+        assert_eq!(h.counts().in_basket, 1);
+    }
+
+    #[test]
+    fn driving_through_the_stem_damages_it_and_says_what_hit_what() {
+        // The stem alone (its fruit's own solids would be pushed aside first).
+        let mut f = plant();
+        f.solids.retain(|s| s.element == PlantElement::MainStem);
+        let mut h = physics(f);
+        // Aimed 14 mm to the side and on past the junction: a blade runs into the stem 60 mm
+        // behind it.
+        drive(&mut h, &[[114.0, 500.0, 400.0], [114.0, 680.0, 400.0]]);
+        assert_eq!(h.close(&tool_at([100.0, 600.0, 400.0]), 25.0), Some(6.0));
+        let ev = events(&h);
+        let hit = ev
+            .iter()
+            .find_map(|e| match e {
+                PhysicsEvent::Damaged {
+                    target_fruit_id,
+                    part,
+                    element: PlantElement::MainStem,
+                    penetration_mm,
+                    stage: PickStage::Approach,
+                    ..
+                } => Some((*target_fruit_id, *part, *penetration_mm)),
+                _ => None,
+            })
+            .unwrap_or_else(|| panic!("no stem strike in {ev:?}"));
+        assert_eq!(hit.0, Some(1), "attributed to the pick's target");
+        assert!(hit.2 > 3.0, "beyond the tolerance: {hit:?}");
+        // One strike, one event, however many steps it lasted.
+        let strikes = ev
+            .iter()
+            .filter(|e| {
+                matches!(
+                    e,
+                    PhysicsEvent::Damaged {
+                        element: PlantElement::MainStem,
+                        ..
+                    }
+                )
+            })
+            .count();
+        assert!(strikes <= 2, "{ev:?}");
+    }
+
+    #[test]
+    fn a_touched_fruit_is_pushed_and_stays_where_it_went() {
+        // A second fruit hanging 24 mm beside the approach line: a blade grazes its shoulder.
+        let mut f = plant();
+        f.junctions.push(junction(2, [124.0, 560.0, 400.0]));
+        f.solids.push(solid(
+            PlantElement::Fruit,
+            Some(2),
+            7,
+            [124.0, 560.0, 385.0],
+            [124.0, 560.0, 330.0],
+            12.0,
+        ));
+        let mut h = physics(f);
+        drive(&mut h, &[[100.0, 450.0, 400.0], [100.0, 600.0, 400.0]]);
+        let moved = h.field().junctions()[1].position_base_mm;
+        assert!(moved[0] > 124.5, "pushed away from the jaws: {moved:?}");
+        assert!(h.counts().pushes >= 1);
+        assert_eq!(h.counts().damage_events, 0, "a push within the swing is no damage");
+        // The junction the physics grips next is where the pushes left it: back out, line up
+        // with it and advance straight onto it.
+        drive(&mut h, &[[100.0, 450.0, 400.0]]);
+        let now = h.field().junctions()[1].position_base_mm;
+        assert!(now[0] >= moved[0], "{now:?}");
+        drive(&mut h, &[[now[0], 450.0, now[2]]]);
+        assert_eq!(h.close(&tool_at(now), 25.0), Some(6.0));
+        assert_eq!(h.held(), Some(2));
+        let pushed = events(&h)
+            .iter()
+            .filter(|e| matches!(e, PhysicsEvent::Pushed { pushed_fruit_id: 2, .. }))
+            .count();
+        assert!(pushed >= 1);
+    }
+
+    #[test]
+    fn leaves_bend_and_a_closing_jaw_on_a_leaf_cuts_it() {
+        let mut f = plant();
+        // A leaf hanging across the jaws at the junction.
+        f.solids.push(solid(
+            PlantElement::Leaf,
+            None,
+            8,
+            [100.0, 606.0, 380.0],
+            [100.0, 606.0, 395.0],
+            3.0,
+        ));
+        let mut h = physics(f);
+        drive(
+            &mut h,
+            &[
+                [20.0, 400.0, 400.0],
+                [20.0, 560.0, 400.0],
+                [100.0, 560.0, 400.0],
+                [100.0, 600.0, 400.0],
+            ],
+        );
+        assert!(h.counts().leaves_bent >= 1);
+        assert_eq!(h.close(&tool_at([100.0, 600.0, 400.0]), 25.0), Some(6.0));
+        let ev = events(&h);
+        assert!(
+            ev.iter().any(|e| matches!(
+                e,
+                PhysicsEvent::Damaged {
+                    part: EffectorPart::Jaws,
+                    element: PlantElement::Leaf,
+                    stage: PickStage::Close,
+                    ..
                 }
-                damage += h.counts().damage_events;
+            )),
+            "{ev:?}"
+        );
+        assert!(ev.iter().any(|e| matches!(
+            e,
+            PhysicsEvent::LeafBent {
+                stage: PickStage::Approach,
+                ..
             }
-            rates.push((grips as f64 / n as f64, damage as f64 / n as f64));
-        }
-        for w in rates.windows(2) {
-            assert!(
-                w[1].0 < w[0].0 + 0.02,
-                "success should fall with occlusion: {rates:?}"
-            );
-            assert!(w[1].1 > w[0].1, "damage should rise with occlusion: {rates:?}");
-        }
-        // Severe occlusion: the paper's 75 % damage rate, within sampling noise.
-        assert!((rates[3].1 - 0.75).abs() < 0.08, "{rates:?}");
+        )));
     }
 }

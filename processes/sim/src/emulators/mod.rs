@@ -9,6 +9,9 @@ pub mod rig;
 pub mod stm32;
 
 pub use fr5::{Fr5Emulator, Fr5EmulatorConfig, Fr5PoseHandle, RecordedCommand};
-pub use harvest::{FieldModel, HarvestJaws, HarvestPhysics, HarvestPhysicsConfig, InMemoryField, Junction};
+pub use harvest::{
+    DropCause, FieldModel, HarvestJaws, HarvestPhysics, HarvestPhysicsConfig, InMemoryField, Junction,
+    PhysicsEvent, PickStage,
+};
 pub use rig::{EmulatorRig, RigError};
 pub use stm32::{JawHook, Stm32Emulator, Stm32EmulatorConfig, Stm32Faults};

@@ -61,15 +61,11 @@ fn place_link(link: &Path, target: &Path) -> Result<(), RigError> {
 }
 
 impl EmulatorRig {
-    /// Starts both emulators from the config with the default harvest physics (seeded by
-    /// `sim.seed`, basket at `arm.basket_center_mm`).
+    /// Starts both emulators from the config with its harvest physics (`sim.contact`, basket at
+    /// `arm.basket_center_mm`). The rig applies the physics at the jaws' close and release; the
+    /// sweep along the arm's motions runs in pepper-sim's loop ([`HarvestPhysics::sweep`]).
     pub fn start(cfg: &pepper_config::Config, field: Box<dyn FieldModel>) -> Result<Self, RigError> {
-        let physics = HarvestPhysicsConfig {
-            basket_center_mm: cfg.arm.basket_center_mm,
-            seed: cfg.sim.seed,
-            ..Default::default()
-        };
-        Self::start_with(cfg, field, physics)
+        Self::start_with(cfg, field, HarvestPhysicsConfig::from_config(cfg))
     }
 
     /// Like [`EmulatorRig::start`] with explicit physics. Port 0 in `arm.rpc_port` /

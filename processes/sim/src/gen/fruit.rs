@@ -4,48 +4,7 @@
 use super::*;
 
 fn seg_seg_distance(p1: Vec3, q1: Vec3, p2: Vec3, q2: Vec3) -> f64 {
-    // Closest points of two segments (Ericson, Real-Time Collision Detection 5.1.9).
-    let d1 = math::sub(q1, p1);
-    let d2 = math::sub(q2, p2);
-    let r = math::sub(p1, p2);
-    let a = math::dot(d1, d1);
-    let e = math::dot(d2, d2);
-    let f = math::dot(d2, r);
-    let (s, t);
-    if a <= 1e-12 && e <= 1e-12 {
-        return math::norm(r);
-    }
-    if a <= 1e-12 {
-        s = 0.0;
-        t = (f / e).clamp(0.0, 1.0);
-    } else {
-        let c = math::dot(d1, r);
-        if e <= 1e-12 {
-            t = 0.0;
-            s = (-c / a).clamp(0.0, 1.0);
-        } else {
-            let b = math::dot(d1, d2);
-            let denom = a * e - b * b;
-            let mut s0 = if denom > 1e-12 {
-                ((b * f - c * e) / denom).clamp(0.0, 1.0)
-            } else {
-                0.0
-            };
-            let mut t0 = (b * s0 + f) / e;
-            if t0 < 0.0 {
-                t0 = 0.0;
-                s0 = (-c / a).clamp(0.0, 1.0);
-            } else if t0 > 1.0 {
-                t0 = 1.0;
-                s0 = ((b - c) / a).clamp(0.0, 1.0);
-            }
-            s = s0;
-            t = t0;
-        }
-    }
-    let c1 = math::add(p1, math::scale(d1, s));
-    let c2 = math::add(p2, math::scale(d2, t));
-    math::norm(math::sub(c1, c2))
+    crate::contact::segment_distance(p1, q1, p2, q2)
 }
 
 fn boxes_overlap(a: &[f64; 4], b: &[f64; 4], margin: f64) -> bool {
@@ -82,7 +41,7 @@ struct FruitDraw {
 }
 
 impl Builder {
-    fn project(&self, p: Vec3) -> Option<[f64; 2]> {
+    pub(super) fn project(&self, p: Vec3) -> Option<[f64; 2]> {
         let pc = self.cam.inverse().apply(p);
         if pc[2] < 50.0 {
             return None;
@@ -332,6 +291,14 @@ impl Builder {
             self.add_swaying(&calyx, calyx_style, d.pivot, lever_to, 1.0, channel)?,
             self.add_swaying(&peduncle, peduncle_style, d.pivot, lever_to, 1.0, channel)?,
         ];
+        // Solids: the pericarp below the shoulder along its (slightly bent) axis (the jaws grip
+        // the peduncle at the junction, above it), the peduncle along its curve.
+        let top = (0.12 * l + r).min(0.5 * l);
+        let body_path: Vec<Vec3> = (0..=3)
+            .map(|k| axis_at(top + (0.9 * l - top) * k as f64 / 3.0))
+            .collect();
+        self.tube_solids(parts[0], PlantElement::Fruit, &body_path, &[0.9 * r; 4]);
+        self.tube_solids(parts[2], PlantElement::Peduncle, &path, &radii);
         // Twig from the main stem to the peduncle's top (static, part of the plant).
         let stem = self.w.plants[plant as usize].stem_path.clone();
         let from = stem_at_height(&stem, d.pivot[2] + self.rng.random_range(5.0..25.0));
@@ -349,6 +316,7 @@ impl Builder {
             &twig,
             Self::style(PartKind::Branch, Owner::Plant(plant), [0.08, 0.17, 0.05]),
         )?;
+        self.tube_solids(twig_part, PlantElement::Branch, &twig_path, &twig_radii);
         let _ = d.outward;
         self.w.fruits.push(Fruit {
             id: index + 1,

@@ -3,8 +3,10 @@
 //! front of junctions to reach each fruit's requested occlusion level, measured from renders.
 
 mod fruit;
+mod layout;
 mod occlusion;
 
+use crate::contact::{Capsule, PlantElement};
 use crate::light::Light;
 use crate::math::{self, Pose, Vec3};
 use crate::render::{Renderer, Window};
@@ -13,7 +15,7 @@ use crate::texture::Texture;
 use crate::truth::{self, describe_part};
 use crate::wind::{mix64, Channel, Wind};
 use crate::world::{
-    next_static_version, Fruit, OcclusionLevel, Plant, World, WorldError, WorldSpec, WorldState,
+    next_static_version, Fruit, OcclusionLevel, Plant, RestSolid, World, WorldError, WorldSpec, WorldState,
 };
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -68,6 +70,7 @@ impl World {
         };
         let w = World {
             scene: Default::default(),
+            solids: Vec::new(),
             plants: Vec::new(),
             fruits: Vec::new(),
             channels: Vec::new(),
@@ -122,6 +125,26 @@ impl Builder {
         (self.w.channels.len() - 1) as u32
     }
 
+    /// The capsules of a tube (one per segment, the larger end radius) as part `part`'s solids.
+    fn tube_solids(&mut self, part: usize, element: PlantElement, path: &[Vec3], radii: &[f64]) {
+        for k in 0..path.len().saturating_sub(1) {
+            let r = radii
+                .get(k)
+                .copied()
+                .unwrap_or(0.0)
+                .max(radii.get(k + 1).copied().unwrap_or(0.0));
+            self.w.solids.push(RestSolid {
+                element,
+                part,
+                capsule: Capsule {
+                    a: path[k],
+                    b: path[k + 1],
+                    radius_mm: r,
+                },
+            });
+        }
+    }
+
     fn add(&mut self, mesh: &MeshBuilder, style: PartStyle) -> Result<usize, WorldError> {
         self.w.scene.add(mesh, style).ok_or(WorldError::TooManyParts)
     }
@@ -165,15 +188,9 @@ impl Builder {
             let spacing = sim.plant_spacing_m * 1000.0;
             let lateral = (col as f64 - (in_row as f64 - 1.0) / 2.0) * spacing
                 + self.rng.random_range(-0.08..0.08) * spacing;
-            let dist = self.rng.random_range(sim.min_distance_m..=sim.max_distance_m) * 1000.0
-                + row as f64 * sim.row_spacing_m * 1000.0;
+            let dist = self.plant_distance(lateral, row);
             far = far.max(dist);
-            let c = self.cam.t;
-            let base = [
-                c[0] + self.forward[0] * dist + self.right[0] * lateral,
-                c[1] + self.forward[1] * dist + self.right[1] * lateral,
-                self.w.ground_z_mm,
-            ];
+            let base = self.pot_base(dist, lateral);
             self.plant(i as u32, base)?;
         }
         let c = self.cam.t;
@@ -308,10 +325,11 @@ impl Builder {
             .map(|k| thick * (8.5 - 5.0 * k as f64 / segments as f64))
             .collect();
         let stem_color = [0.08, 0.17, 0.05];
-        self.add(
+        let part = self.add(
             &MeshBuilder::tube(&stem, &radii, 8),
             Self::style(PartKind::Stem, owner, stem_color),
         )?;
+        self.tube_solids(part, PlantElement::MainStem, &stem, &radii);
 
         // Branches with leaves along them; a crown of leaves at the top.
         let nb = self.rng.random_range(3..=5);
@@ -332,10 +350,11 @@ impl Builder {
                 path.push(q);
             }
             let radii: Vec<f64> = (0..path.len()).map(|k| 4.2 - 2.2 * k as f64 / 5.0).collect();
-            self.add(
+            let part = self.add(
                 &MeshBuilder::tube(&path, &radii, 6),
                 Self::style(PartKind::Branch, owner, stem_color),
             )?;
+            self.tube_solids(part, PlantElement::Branch, &path, &radii);
             let nl = self.rng.random_range(4..=7);
             for _ in 0..nl {
                 let qpos = self.rng.random_range(0.3..1.0);
@@ -397,7 +416,22 @@ impl Builder {
         let mesh = MeshBuilder::leaf(node, dir, normal, length, width, fold, droop);
         let style = self.leaf_style(owner);
         let ch = self.channel();
-        self.add_swaying(&mesh, style, node, None, gain, ch)
+        let part = self.add_swaying(&mesh, style, node, None, gain, ch)?;
+        // The blade as two capsules along its midrib (it droops), as thick as its half-width.
+        let at = |q: f64| {
+            math::add(
+                math::add(node, math::scale(dir, q * length)),
+                math::scale(droop, q * q * length),
+            )
+        };
+        let path = [node, at(0.5), at(1.0)];
+        self.tube_solids(
+            part,
+            PlantElement::Leaf,
+            &path,
+            &[width * 0.3, width * 0.3, width * 0.15],
+        );
+        Ok(part)
     }
 
     /// Measures every fruit once more on a full render, drops rejected fruit and renumbers.
