@@ -71,7 +71,7 @@ impl Default for ArmConfig {
             motion_timeout_ms: 15_000,
             // Beside the initial pose, about as far from it as the plants: with it the emulated
             // cycle matches the paper's Figure 17 split (see docs/hwio.md).
-            basket_center_mm: [-100.0, 280.0, 200.0],
+            basket_center_mm: [-200.0, 280.0, 200.0],
             unload_height_above_basket_mm: 150.0,
             speed_percent: 50.0,
             recovery_speed_percent: 15.0,

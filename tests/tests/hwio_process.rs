@@ -267,7 +267,7 @@ fn a_pick_request_runs_the_whole_cycle_on_the_wire() {
         "retreat to P: {moves:?}"
     );
     assert!(
-        near(&moves[3].1, [-100.0, 280.0, 350.0]),
+        near(&moves[3].1, [-200.0, 280.0, 350.0]),
         "150 mm above the basket: {moves:?}"
     );
     assert!(h.home_distance_mm() < 1.0, "the arm is home");

@@ -523,7 +523,7 @@ mod tests {
         );
         assert!((p[2] - 420.0).abs() < 1e-9, "20 mm toward tool -Y (up): {p:?}");
         assert_eq!(&plan.grip[..3], &[150.0, 600.0, 400.0]);
-        assert_eq!(&plan.unload[..3], &[-100.0, 280.0, 350.0]);
+        assert_eq!(&plan.unload[..3], &[-200.0, 280.0, 350.0]);
         assert_eq!(plan.home, g.initial_pose);
     }
 

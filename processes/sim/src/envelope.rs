@@ -134,6 +134,38 @@ mod tests {
         );
     }
 
+    /// With the 185 mm tool the arm must still reach the shipped unload point (above the
+    /// basket) and initial poses at the picking orientation: a basket by the base column is not.
+    #[test]
+    fn the_configured_unload_and_home_poses_are_reachable_with_the_tool() {
+        let sim_toml = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/sim.toml");
+        let text: String = std::fs::read_to_string(&sim_toml)
+            .expect("config/sim.toml")
+            .lines()
+            .filter(|l| !l.trim_start().starts_with("hand_eye_path"))
+            .map(|l| format!("{l}\n"))
+            .collect();
+        let shipped = pepper_config::Config::from_toml_str(&text, &sim_toml).expect("parses");
+        for arm in [pepper_config::ArmConfig::default(), shipped.arm] {
+            let e = WorkingEnvelope::from_arm(&arm);
+            let reach = |p: [f64; 3]| {
+                let t = Isometry3::from_parts(Translation3::new(p[0], p[1], p[2]), e.orientation);
+                !e.tool.solutions(&t).is_empty()
+            };
+            let c = arm.basket_center_mm;
+            assert!(
+                reach([c[0], c[1], c[2] + arm.unload_height_above_basket_mm]),
+                "unload {c:?}"
+            );
+            let h = arm.initial_pose;
+            assert!(reach([h[0], h[1], h[2]]), "home {h:?}");
+        }
+        // The old basket by the base column: the wrist would have to sit inside it.
+        let e = default_envelope();
+        let t = Isometry3::from_parts(Translation3::new(-100.0, 280.0, 350.0), e.orientation);
+        assert!(e.tool.solutions(&t).is_empty());
+    }
+
     #[test]
     fn intervals_along_a_ray_are_pickable_throughout() {
         let e = default_envelope();

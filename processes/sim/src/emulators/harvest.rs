@@ -874,7 +874,7 @@ mod tests {
         let mut h = HarvestPhysics::new(HarvestPhysicsConfig::default(), field());
         assert_eq!(h.close(&tool_at([103.0, 604.0, 398.0]), 25.0), Some(6.0));
         assert_eq!(h.held(), Some(1));
-        h.release(&tool_at([-100.0, 280.0, 350.0]));
+        h.release(&tool_at([-200.0, 280.0, 350.0]));
         assert_eq!(h.counts().in_basket, 1);
         assert!(h.field().junctions()[0].harvested);
         assert!(!h.field().junctions()[1].harvested);
@@ -938,7 +938,7 @@ mod tests {
         );
         assert_eq!(h.close(&tool_at([100.0, 600.0, 400.0]), 25.0), Some(6.0));
         drive(&mut h, &[[100.0, 500.0, 400.0]]);
-        h.release(&tool_at([-100.0, 280.0, 350.0]));
+        h.release(&tool_at([-200.0, 280.0, 350.0]));
         assert_eq!(h.counts().damage_events, 0, "{:?}", events(&h));
         assert_eq!(h.counts().in_basket, 1);
     }
