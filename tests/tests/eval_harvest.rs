@@ -79,6 +79,18 @@ fn quick_harvest_evaluation_writes_a_report_that_agrees_with_the_field() {
         Some(damaged_targets.len() as u64),
         "{all}"
     );
+    // Every damage event of the field is in the report's causes, once.
+    let damage_events = events.iter().filter(|e| e["event"] == "damaged").count() as u64;
+    let in_causes: u64 = base["damage_causes"]
+        .as_array()
+        .expect("damage_causes")
+        .iter()
+        .map(|c| c["events"].as_u64().expect("events"))
+        .sum();
+    assert_eq!(in_causes, damage_events, "{}", base["damage_causes"]);
+    // The default layout puts the plants where the arm picks: no detected fruit refused as
+    // out of reach (issue 14), counted in the report.
+    assert_eq!(all["out_of_reach"].as_u64(), Some(0), "{all}");
     // Successful picks in the harvest log are the picks the report times.
     let picks = base["cycle_s"]["picks"].as_u64().expect("picks");
     assert_eq!(picks, picked, "one timed cycle per fruit in the basket");

@@ -6,6 +6,7 @@ use super::{EvalHarvestOptions, Variant, LEVELS, PAPER_FIG17_S, PAPER_TABLE7};
 use anyhow::Context;
 use pepper_shared_types::stats::percentile;
 use serde_json::{json, Value};
+use std::collections::BTreeMap;
 
 fn fmt_pct(v: Option<f64>) -> String {
     v.map(|x| format!("{x:.1}")).unwrap_or_else(|| "-".into())
@@ -25,6 +26,7 @@ fn rows_json(rows: &[LevelRow; 4]) -> Value {
                 "count": r.count, "detected": r.detected, "picked": r.picked, "damaging_picks": r.damaging,
                 "detection_rate_pct": r.detection_rate(), "success_rate_pct": r.success_rate(),
                 "damage_rate_pct": r.damage_rate(), "out_of_reach": r.out_of_reach, "reachable_success_rate_pct": r.reachable_success_rate(),
+                "damaged_any_pick": r.damaged, "damage_rate_any_pick_pct": r.damage_rate_any_pick(), "dropped": r.dropped,
             }),
         );
     }
@@ -38,6 +40,8 @@ fn total_row(rows: &[LevelRow; 4]) -> LevelRow {
         picked: a.picked + r.picked,
         damaging: a.damaging + r.damaging,
         out_of_reach: a.out_of_reach + r.out_of_reach,
+        damaged: a.damaged + r.damaged,
+        dropped: a.dropped + r.dropped,
     })
 }
 
@@ -75,7 +79,8 @@ pub(super) fn write_report(
          frame (occlusion level measured from that render); *detected* when a pick was aimed at it \
          (target within 40 mm of its junction) or it was picked; *harvesting success* = picked / \
          detected; *plant damage* = damaging successful picks / successful picks (the harvest \
-         physics' damage events). *Out of reach*: detected fruit whose every pick hwio refused before \
+         physics' damage events, from contact geometry: docs/sim.md \"Contact physics\"); *picked* = \
+         released into the basket (a cut fruit that fell is lost, not picked). *Out of reach*: detected fruit whose every pick hwio refused before \
          moving (outside the arm's reach or the configured workspace); they count against success, \
          as in the paper.\n\n",
     );
@@ -122,6 +127,64 @@ pub(super) fn write_report(
             all.out_of_reach,
             fmt_pct(all.reachable_success_rate())
         ));
+        let mut causes: [BTreeMap<(String, String, String), u32>; 5] = Default::default();
+        for t in &ts {
+            for (l, m) in t.causes.iter().enumerate() {
+                for (k, n) in m {
+                    *causes[l].entry(k.clone()).or_insert(0) += n;
+                }
+            }
+        }
+        let sum = |f: &dyn Fn(&Trial) -> u32| -> u32 { ts.iter().map(|t| f(t)).sum() };
+        md.push_str(&format!(
+            "Plant damage as an outcome of contact (no rate in the physics): fruit whose picks damaged the plant, \
+             and what struck what. Field totals: {} pushes, {} leaves bent aside, {} closes on no junction, {} \
+             cut fruit lost (partial grip or released away).\n\n\
+             | occlusion | damaged / moved-for fruit | damage, any pick (%) | paper dmg. (%) | causes: part > element (stage) x events |\n\
+             | --- | ---: | ---: | ---: | --- |\n",
+            sum(&|t| t.pushes),
+            sum(&|t| t.leaves_bent),
+            sum(&|t| t.missed_closes),
+            all.dropped,
+        ));
+        let cause_text = |m: &BTreeMap<(String, String, String), u32>| -> String {
+            let mut v: Vec<(&(String, String, String), &u32)> = m.iter().collect();
+            v.sort_by(|a, b| b.1.cmp(a.1).then(a.0.cmp(b.0)));
+            if v.is_empty() {
+                return "-".into();
+            }
+            v.iter()
+                .map(|((p, e, st), n)| format!("{p} > {e} ({st}) x{n}"))
+                .collect::<Vec<_>>()
+                .join(", ")
+        };
+        for (i, r) in rows.iter().enumerate() {
+            md.push_str(&format!(
+                "| {} | {} / {} | {} | {:.2} | {} |\n",
+                LEVELS[i],
+                r.damaged,
+                r.detected.saturating_sub(r.out_of_reach),
+                fmt_pct(r.damage_rate_any_pick()),
+                PAPER_TABLE7[i].4,
+                cause_text(&causes[i])
+            ));
+        }
+        if !causes[4].is_empty() {
+            md.push_str(&format!(
+                "| no target | - | - | - | {} |\n",
+                cause_text(&causes[4])
+            ));
+        }
+        md.push('\n');
+        let causes_json: Vec<Value> = causes
+            .iter()
+            .enumerate()
+            .flat_map(|(l, m)| {
+                m.iter().map(move |((p, e, st), n)| {
+                    json!({"level": LEVELS.get(l).copied().unwrap_or("no_target"), "part": p, "element": e, "stage": st, "events": n})
+                })
+            })
+            .collect();
         let cs = cycle_stats(&cycles);
         md.push_str(&format!(
             "Time per successful fruit, robot time, {} picks (p50 / p95, s; paper in brackets). \
@@ -208,7 +271,10 @@ pub(super) fn write_report(
                     "seed": t.seed, "completed": t.completed, "wall_s": t.wall_s,
                     "fruit": t.fruits.len(), "attempts": t.attempts,
                     "picked": t.fruits.iter().filter(|f| f.picked).count(),
+                    "picked_fruit_ids": t.fruits.iter().filter(|f| f.picked).map(|f| f.fruit_id).collect::<Vec<_>>(),
+                    "harvested_in_field": t.harvested_in_field,
                 })).collect::<Vec<_>>(),
+                "damage_causes": causes_json,
                 "table7": rows_json(&rows),
                 "pipeline_ms": {
                     "capture_to_tracks": {"p50": l50, "p95": l95, "lists": lat.len()},

@@ -6,7 +6,7 @@ use anyhow::{anyhow, Context};
 use pepper_planning::freeze::distance_mm;
 use pepper_planning::harvest_log::AttemptRecord;
 use serde_json::Value;
-use std::collections::BTreeSet;
+use std::collections::{BTreeMap, BTreeSet};
 use std::io::BufRead;
 use std::path::Path;
 
@@ -18,11 +18,29 @@ pub struct TruthFruit {
     pub junction_base_mm: [f64; 3],
 }
 
-/// What the field says happened to one fruit.
+/// One damage event of the field: which part of the end-effector struck which plant element,
+/// in which stage of the pick, during the pick at `target`.
+#[derive(Debug, Clone, PartialEq, Eq, PartialOrd, Ord)]
+pub struct DamageCause {
+    pub target: Option<u32>,
+    pub part: String,
+    pub element: String,
+    pub stage: String,
+}
+
+/// What the field says happened.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct FieldOutcome {
+    /// Cut and released into the basket.
     pub harvested: BTreeSet<u32>,
+    /// Cut and lost (partial grip, released away from the basket).
+    pub dropped: BTreeSet<u32>,
+    /// Targets of picks that damaged the plant.
     pub damaged: BTreeSet<u32>,
+    pub causes: Vec<DamageCause>,
+    pub pushes: u32,
+    pub leaves_bent: u32,
+    pub missed_closes: u32,
 }
 
 /// One fruit's result.
@@ -35,6 +53,10 @@ pub struct FruitResult {
     pub picked: bool,
     /// Picked, and the pick damaged the plant.
     pub damaging_pick: bool,
+    /// A pick aimed at it moved the arm and damaged the plant (picked or not).
+    pub damaged: bool,
+    /// Cut but lost.
+    pub dropped: bool,
     /// Every pick aimed at it was refused by hwio before moving (out of the arm's reach or
     /// workspace): a detection the arm could not act on.
     pub out_of_reach: bool,
@@ -76,6 +98,8 @@ pub fn score_trial(
                 detected: picked || aimed.contains(&f.fruit_id),
                 picked,
                 damaging_pick: picked && field.damaged.contains(&f.fruit_id),
+                damaged: field.damaged.contains(&f.fruit_id),
+                dropped: field.dropped.contains(&f.fruit_id),
                 out_of_reach: !picked && aimed.contains(&f.fruit_id) && !moved_for.contains(&f.fruit_id),
             }
         })
@@ -130,6 +154,9 @@ pub struct LevelRow {
     pub picked: u32,
     pub damaging: u32,
     pub out_of_reach: u32,
+    /// Fruit whose picks (any outcome) damaged the plant.
+    pub damaged: u32,
+    pub dropped: u32,
 }
 
 impl LevelRow {
@@ -149,6 +176,10 @@ impl LevelRow {
     pub fn damage_rate(&self) -> Option<f64> {
         Self::pct(self.damaging, self.picked)
     }
+    /// Damaged / detected fruit the arm moved for.
+    pub fn damage_rate_any_pick(&self) -> Option<f64> {
+        Self::pct(self.damaged, self.detected.saturating_sub(self.out_of_reach))
+    }
 }
 
 pub fn table(fruits: &[FruitResult]) -> [LevelRow; 4] {
@@ -160,8 +191,30 @@ pub fn table(fruits: &[FruitResult]) -> [LevelRow; 4] {
         r.picked += u32::from(f.picked);
         r.damaging += u32::from(f.damaging_pick);
         r.out_of_reach += u32::from(f.out_of_reach);
+        r.damaged += u32::from(f.damaged);
+        r.dropped += u32::from(f.dropped);
     }
     rows
+}
+
+/// Damage causes per occlusion level of the pick's target (index 4: no target known), as
+/// `(part, element, stage) -> events`.
+pub fn causes_by_level(
+    truth: &[TruthFruit],
+    causes: &[DamageCause],
+) -> [BTreeMap<(String, String, String), u32>; 5] {
+    let mut out: [BTreeMap<(String, String, String), u32>; 5] = Default::default();
+    for c in causes {
+        let level = c
+            .target
+            .and_then(|t| truth.iter().find(|f| f.fruit_id == t))
+            .map(|f| f.level.min(3))
+            .unwrap_or(4);
+        *out[level]
+            .entry((c.part.clone(), c.element.clone(), c.stage.clone()))
+            .or_insert(0) += 1;
+    }
+    out
 }
 
 // ---------------------------------------------------------------- ground-truth files
@@ -214,22 +267,42 @@ pub fn read_first_frame_truth(path: &Path) -> anyhow::Result<Vec<TruthFruit>> {
     Ok(out)
 }
 
-/// pepper-sim's field events (harvested, damaged); a missing file means none happened.
+/// pepper-sim's field events (docs/sim.md, "Field events"); a missing file means none happened.
 pub fn read_field_events(path: &Path) -> anyhow::Result<FieldOutcome> {
     let mut out = FieldOutcome::default();
     let Ok(text) = std::fs::read_to_string(path) else {
         return Ok(out);
     };
+    let id_of = |v: &Value, key: &str| v[key].as_u64().and_then(|i| u32::try_from(i).ok());
     for (n, line) in text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty()) {
         let v: Value = serde_json::from_str(line).with_context(|| format!("{}:{}", path.display(), n + 1))?;
-        let id = v["fruit_id"].as_u64().and_then(|i| u32::try_from(i).ok());
-        match (v["event"].as_str(), id) {
-            (Some("harvested"), Some(id)) => {
-                out.harvested.insert(id);
+        match v["event"].as_str() {
+            Some("harvested") => {
+                if let Some(id) = id_of(&v, "fruit_id") {
+                    out.harvested.insert(id);
+                }
             }
-            (Some("damaged"), Some(id)) => {
-                out.damaged.insert(id);
+            Some("dropped") => {
+                if let Some(id) = id_of(&v, "fruit_id") {
+                    out.dropped.insert(id);
+                }
             }
+            Some("damaged") => {
+                let target = id_of(&v, "target_fruit_id");
+                if let Some(id) = target {
+                    out.damaged.insert(id);
+                }
+                let s = |k: &str| v[k].as_str().unwrap_or("unknown").to_string();
+                out.causes.push(DamageCause {
+                    target,
+                    part: s("part"),
+                    element: s("element"),
+                    stage: s("stage"),
+                });
+            }
+            Some("pushed") => out.pushes += 1,
+            Some("leaf_bent") => out.leaves_bent += 1,
+            Some("missed") => out.missed_closes += 1,
             _ => {}
         }
     }
@@ -285,22 +358,26 @@ mod tests {
         let field = FieldOutcome {
             harvested: [1].into(),
             damaged: [1, 2].into(),
+            ..Default::default()
         };
         let (fruits, cycles) = score_trial(&truth, &attempts, &field);
         let rows = table(&fruits);
-        let row = |count, detected, picked, damaging, out_of_reach| LevelRow {
+        let row = |count, detected, picked, damaging, out_of_reach, damaged| LevelRow {
             count,
             detected,
             picked,
             damaging,
             out_of_reach,
+            damaged,
+            dropped: 0,
         };
-        assert_eq!(rows[0], row(1, 1, 1, 1, 0));
-        // Damage on a failed pick is not a damaging *successful* pick.
-        assert_eq!(rows[1], row(1, 1, 0, 0, 0));
-        assert_eq!(rows[3], row(1, 0, 0, 0, 0));
+        assert_eq!(rows[0], row(1, 1, 1, 1, 0, 1));
+        // Damage on a failed pick is not a damaging *successful* pick, but it is damage.
+        assert_eq!(rows[1], row(1, 1, 0, 0, 0, 1));
+        assert_eq!(rows[1].damage_rate_any_pick(), Some(100.0));
+        assert_eq!(rows[3], row(1, 0, 0, 0, 0, 0));
         // Aimed at, but hwio refused every pick: detected, out of reach.
-        assert_eq!(rows[2], row(1, 1, 0, 0, 1));
+        assert_eq!(rows[2], row(1, 1, 0, 0, 1, 0));
         assert_eq!(rows[2].success_rate(), Some(0.0));
         assert_eq!(rows[2].reachable_success_rate(), None);
         assert_eq!(rows[1].success_rate(), Some(0.0));
@@ -315,7 +392,7 @@ mod tests {
         let attempts = [attempt([0.0, 800.0, 400.0], "success", [0.0; 8])];
         let field = FieldOutcome {
             harvested: [2].into(),
-            damaged: BTreeSet::new(),
+            ..Default::default()
         };
         let (fruits, _) = score_trial(&truth, &attempts, &field);
         assert!(fruits.iter().all(|f| f.detected));
@@ -350,12 +427,35 @@ mod tests {
         let e = dir.join("events.jsonl");
         std::fs::write(
             &e,
-            "{\"event\":\"harvested\",\"fruit_id\":3,\"world_time_s\":1.0}\n{\"event\":\"damaged\",\"fruit_id\":5,\"world_time_s\":1.0}\n",
+            concat!(
+                "{\"event\":\"harvested\",\"fruit_id\":3,\"world_time_s\":1.0}\n",
+                "{\"event\":\"dropped\",\"fruit_id\":4,\"cause\":\"partial_grip\",\"world_time_s\":1.0}\n",
+                "{\"event\":\"damaged\",\"target_fruit_id\":5,\"part\":\"camera\",\"element\":\"main_stem\",",
+                "\"plant\":0,\"struck_fruit_id\":null,\"penetration_mm\":7.5,\"stage\":\"approach\",",
+                "\"point_base_mm\":[1.0,2.0,3.0],\"world_time_s\":1.0}\n",
+                "{\"event\":\"pushed\",\"target_fruit_id\":5,\"part\":\"jaws\",\"pushed_fruit_id\":6,\"penetration_mm\":2.0,",
+                "\"delta_base_mm\":[2.0,0.0,0.0],\"stage\":\"approach\",\"world_time_s\":1.0}\n",
+            ),
         )
         .unwrap();
         let ev = read_field_events(&e).unwrap();
         assert_eq!(ev.harvested, [3].into());
+        assert_eq!(ev.dropped, [4].into());
         assert_eq!(ev.damaged, [5].into());
+        assert_eq!(ev.pushes, 1);
+        assert_eq!(
+            ev.causes,
+            vec![DamageCause {
+                target: Some(5),
+                part: "camera".into(),
+                element: "main_stem".into(),
+                stage: "approach".into()
+            }]
+        );
+        let truth = [fruit(5, 2, 0.0)];
+        let by = causes_by_level(&truth, &ev.causes);
+        assert_eq!(by[2].values().sum::<u32>(), 1);
+        assert!(by[4].is_empty());
         assert_eq!(
             read_field_events(&dir.join("none.jsonl")).unwrap(),
             FieldOutcome::default()

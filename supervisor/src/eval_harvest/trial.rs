@@ -2,7 +2,7 @@
 //! field is done, then the files it left collected and scored.
 
 use super::report::write_report;
-use super::score::{aim_errors, read_field_events, read_first_frame_truth, score_trial};
+use super::score::{aim_errors, causes_by_level, read_field_events, read_first_frame_truth, score_trial};
 use super::{variants, AimError, CycleTimes, EvalHarvestOptions, FruitResult, Variant};
 use crate::chaos::field_complete;
 use crate::supervise::{run, RunOptions};
@@ -10,6 +10,7 @@ use anyhow::{anyhow, Context};
 use pepper_planning::harvest_log::HarvestLog;
 use pepper_shared_types::ipc::{create_named_node, MessageSubscriber};
 use pepper_shared_types::{services, StageId, StageStats, TrackList};
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
@@ -28,6 +29,14 @@ pub struct Trial {
     pub aim: Vec<AimError>,
     /// Frame capture to the track list published, ms, per list with tracks.
     pub capture_to_tracks_ms: Vec<f64>,
+    /// Damage events of the field by the target's level (see [`causes_by_level`]).
+    pub causes: [BTreeMap<(String, String, String), u32>; 5],
+    /// Every fruit the field put in the basket (counted or not: a fruit outside the first
+    /// frame's truth can still be harvested), and the other contact outcomes.
+    pub harvested_in_field: usize,
+    pub pushes: u32,
+    pub leaves_bent: u32,
+    pub missed_closes: u32,
     /// Frame capture to planning having decided on the list (its latency statistic, measured
     /// from the frame's capture time), p50 of each one-second statistics window, ms.
     pub planning_p50_ms: Vec<f64>,
@@ -186,8 +195,16 @@ fn run_trial(
     let field = read_field_events(&dir.join("truth.events.jsonl"))?;
     let (fruits, cycles) = score_trial(&truth, &attempts, &field);
     let aim = aim_errors(&truth, &attempts);
-    // The per-frame truth is large and regenerable from the seed; the rest stays for audit.
-    let _ = std::fs::remove_file(dir.join("truth.jsonl"));
+    let causes = causes_by_level(&truth, &field.causes);
+    // The per-frame truth is large and regenerable from the seed; its first frame (what the
+    // scoring used) and the rest stay for audit.
+    let truth_path = dir.join("truth.jsonl");
+    if let Ok(text) = std::fs::read_to_string(&truth_path) {
+        if let Some(first) = text.lines().next() {
+            let _ = std::fs::write(dir.join("truth.first.json"), first);
+        }
+    }
+    let _ = std::fs::remove_file(&truth_path);
     Ok(Trial {
         variant: variant.name.into(),
         seed,
@@ -197,6 +214,11 @@ fn run_trial(
         cycles,
         attempts: attempts.len(),
         aim,
+        causes,
+        harvested_in_field: field.harvested.len(),
+        pushes: field.pushes,
+        leaves_bent: field.leaves_bent,
+        missed_closes: field.missed_closes,
         capture_to_tracks_ms,
         planning_p50_ms,
     })
