@@ -256,6 +256,131 @@ mod tests {
         assert!((moved - 20.0).abs() < 1e-6, "{moved}");
     }
 
+    /// A push is a state of the world, not a note: the harvest physics' tool, swept sideways
+    /// into an unoccluded fruit's flank, moves it in the live world by exactly the pushes it
+    /// reports, and the renderer draws the fruit where it went (its pixels move as its
+    /// projected junction does).
+    #[test]
+    fn a_pushed_fruit_is_drawn_where_it_went() {
+        use crate::contact::PlantElement;
+        use crate::emulators::harvest::{HarvestPhysics, HarvestPhysicsConfig};
+        use crate::render::{Renderer, Window};
+        use nalgebra::{Isometry3, Translation3, UnitQuaternion};
+        let mut cfg = pepper_config::Config::default();
+        cfg.camera.width = 640;
+        cfg.camera.height = 360;
+        cfg.sim.seed = 7;
+        let world = World::from_config(&cfg).expect("world");
+        let cam = world.spec.design_base_T_camera();
+        let camera_T_base = cam.inverse();
+        let mut r = Renderer::new(world.spec.camera);
+        let full = Window::full(r.width(), r.height());
+        // The fruit's own pixels (body, calyx, peduncle) and their centroid.
+        let centroid = |r: &Renderer, own: &[u16]| -> (usize, [f64; 2]) {
+            let (mut n, mut su, mut sv) = (0usize, 0.0, 0.0);
+            for (i, id) in r.ids.iter().enumerate() {
+                if own.contains(id) {
+                    n += 1;
+                    su += (i % r.width()) as f64;
+                    sv += (i / r.width()) as f64;
+                }
+            }
+            (n, [su / n.max(1) as f64, sv / n.max(1) as f64])
+        };
+        r.render_ids(&world, &cam, 0.0, full);
+        // The most visible unoccluded fruit.
+        let (fi, own, before) = (0..world.fruits.len())
+            .filter(|i| world.fruits[*i].design_level.index() == 0)
+            .map(|i| {
+                let own: Vec<u16> = crate::truth::self_ids(&world, i)
+                    .into_iter()
+                    .filter(|id| {
+                        world.fruits[i]
+                            .twig_part
+                            .is_none_or(|t| world.scene.parts[t].pixel_id != *id)
+                    })
+                    .collect();
+                let c = centroid(&r, &own);
+                (i, own, c)
+            })
+            .max_by_key(|(_, _, (n, _))| *n)
+            .expect("an unoccluded fruit on this field");
+        assert!(before.0 > 200, "visible: {before:?}");
+        let id = world.fruits[fi].id;
+        let junction0 = world.fruits[fi].junction_mm;
+        let camera = world.spec.camera;
+        let project = |p: [f64; 3]| camera.project(camera_T_base.apply(p)).expect("in front");
+        let live = LiveWorld::new(world, 0, || 0).expect("live");
+        let field = live.field();
+        let body = field
+            .solids()
+            .into_iter()
+            .filter(|s| s.element == PlantElement::Fruit && s.fruit_id == Some(id))
+            .max_by(|a, b| a.capsule.radius_mm.total_cmp(&b.capsule.radius_mm))
+            .expect("the fruit's body solid");
+        let m: Vec<f64> = (0..3)
+            .map(|k| (body.capsule.a[k] + body.capsule.b[k]) / 2.0)
+            .collect();
+        let rad = body.capsule.radius_mm;
+        let hcfg = HarvestPhysicsConfig::default();
+        let g = hcfg.effector;
+        let mut h = HarvestPhysics::new(hcfg, Box::new(field));
+        // Tool Z along base +Y (the picking orientation), the blade tips level with the body's
+        // middle, half a radius in front of its axis; the tool slides along +X so the +X blade
+        // runs into the body's flank and 15 mm on.
+        let rot = UnitQuaternion::from_euler_angles((-90.0f64).to_radians(), 0.0, 0.0);
+        let tip = g.jaw_length_mm / 2.0;
+        let blade_out = g.open_width_mm / 2.0 + g.jaw_thickness_mm;
+        let y = m[1] - 0.5 * rad - tip;
+        let flank = m[0] - (0.75f64).sqrt() * rad;
+        for x in [flank - blade_out - 80.0, flank - blade_out + 15.0] {
+            h.sweep(&Isometry3::from_parts(Translation3::new(x, y, m[2]), rot));
+        }
+        let pushes: Vec<[f64; 3]> = h
+            .recorded()
+            .iter()
+            .chain(h.pending_events())
+            .filter_map(|e| match e {
+                PhysicsEvent::Pushed {
+                    pushed_fruit_id,
+                    delta_base_mm,
+                    ..
+                } if *pushed_fruit_id == u64::from(id) => Some(*delta_base_mm),
+                _ => None,
+            })
+            .collect();
+        assert!(
+            !pushes.is_empty(),
+            "the blade pushed fruit {id}: {:?}",
+            h.recorded()
+        );
+        let total: Vec<f64> = (0..3).map(|k| pushes.iter().map(|d| d[k]).sum()).collect();
+        let w = live.lock();
+        let moved = w.fruits[fi].displaced_mm;
+        for k in 0..3 {
+            assert!(
+                (moved[k] - total[k]).abs() < 1e-6,
+                "world {moved:?} events {total:?}"
+            );
+        }
+        assert!(moved[0] > 5.0, "pushed along the blade's travel: {moved:?}");
+        assert!(!w.fruits[fi].harvested && h.counts().pushes >= 1);
+        r.render_ids(&w, &cam, 0.0, full);
+        let after = centroid(&r, &own);
+        let (p0, p1) = (project(junction0), project(crate::math::add(junction0, moved)));
+        let expect = [p1[0] - p0[0], p1[1] - p0[1]];
+        let seen = [after.1[0] - before.1[0], after.1[1] - before.1[1]];
+        let norm = (expect[0] * expect[0] + expect[1] * expect[1]).sqrt();
+        assert!(norm > 3.0, "a visible push: {expect:?} px");
+        // The drawn fruit moved with its junction (within a pixel or two of edge effects).
+        let along = (seen[0] * expect[0] + seen[1] * expect[1]) / norm;
+        let off = ((seen[0] - expect[0]).powi(2) + (seen[1] - expect[1]).powi(2)).sqrt();
+        assert!(
+            along > 0.6 * norm && off < 0.4 * norm + 1.5,
+            "drawn {seen:?} px, expected {expect:?} px"
+        );
+    }
+
     /// The renderer's pose convention (x, y, z, rx, ry, rz) and the FR5 emulator's kinematics
     /// agree: when pepper-sim starts publishing, the view must not jump.
     #[test]

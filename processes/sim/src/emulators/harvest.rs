@@ -657,6 +657,12 @@ impl HarvestPhysics {
         &self.recorded
     }
 
+    /// Contact events of the pick in progress that wait for its target (handed to the field
+    /// at the close or back home).
+    pub fn pending_events(&self) -> impl Iterator<Item = &PhysicsEvent> {
+        self.pending.iter().map(|p| &p.event)
+    }
+
     fn pending_damage(&self) -> bool {
         self.pending
             .iter()
@@ -1004,7 +1010,11 @@ mod tests {
         let moved = h.field().junctions()[1].position_base_mm;
         assert!(moved[0] > 124.5, "pushed away from the jaws: {moved:?}");
         assert!(h.counts().pushes >= 1);
-        assert_eq!(h.counts().damage_events, 0, "a push within the swing is no damage");
+        assert_eq!(
+            h.counts().damage_events,
+            0,
+            "a push within the swing is no damage"
+        );
         // The junction the physics grips next is where the pushes left it: back out, line up
         // with it and advance straight onto it.
         drive(&mut h, &[[100.0, 450.0, 400.0]]);
@@ -1015,9 +1025,132 @@ mod tests {
         assert_eq!(h.held(), Some(2));
         let pushed = events(&h)
             .iter()
-            .filter(|e| matches!(e, PhysicsEvent::Pushed { pushed_fruit_id: 2, .. }))
+            .filter(|e| {
+                matches!(
+                    e,
+                    PhysicsEvent::Pushed {
+                        pushed_fruit_id: 2,
+                        ..
+                    }
+                )
+            })
             .count();
         assert!(pushed >= 1);
+    }
+
+    /// Property: on random plants (stem, branches, peduncles, fruit bodies, leaves), random
+    /// straight tool motions whose every solid keeps more than a clearance from every plant
+    /// capsule all along them leave no event at all: no damage, no push, no bent leaf, and
+    /// nothing moved. Only contact makes events.
+    #[test]
+    fn clear_paths_through_random_plants_make_no_events() {
+        let mut x: u64 = 0x9e37_79b9_7f4a_7c15;
+        let mut next = || {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            (x >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let cfg = HarvestPhysicsConfig::default();
+        let tool = cfg.effector.solids();
+        let clearance_mm = 1.0;
+        let (mut tested, mut plants) = (0, 0);
+        for _ in 0..60 {
+            // A plant: a stem, then per fruit a branch out to its junction, a peduncle, a body
+            // and a leaf nearby.
+            let sx = next() * 400.0 - 100.0;
+            let sy = next() * 300.0 + 600.0;
+            let mut f = InMemoryField::default();
+            f.solids.push(solid(
+                PlantElement::MainStem,
+                None,
+                0,
+                [sx, sy, 0.0],
+                [sx, sy, 900.0],
+                6.0,
+            ));
+            for k in 0..3u32 {
+                let az = next() * std::f64::consts::TAU;
+                let (rho, z) = (35.0 + next() * 75.0, 300.0 + next() * 400.0);
+                let j = [sx + rho * az.cos(), sy + rho * az.sin(), z];
+                let id = u64::from(k + 1);
+                f.junctions.push(junction(id, j));
+                let part = 1 + 4 * k as usize;
+                let fruit = Some(k + 1);
+                f.solids.extend([
+                    solid(
+                        PlantElement::Branch,
+                        None,
+                        part,
+                        [sx, sy, z + 40.0],
+                        [j[0], j[1], j[2] + 30.0],
+                        3.0,
+                    ),
+                    solid(
+                        PlantElement::Peduncle,
+                        fruit,
+                        part + 1,
+                        [j[0], j[1], j[2] + 30.0],
+                        j,
+                        3.0,
+                    ),
+                    solid(
+                        PlantElement::Fruit,
+                        fruit,
+                        part + 2,
+                        [j[0], j[1], j[2] - 25.0],
+                        [j[0], j[1], j[2] - 90.0],
+                        25.0,
+                    ),
+                    solid(
+                        PlantElement::Leaf,
+                        None,
+                        part + 3,
+                        [j[0], j[1], j[2] + 50.0],
+                        [j[0] + 60.0 * az.sin(), j[1] - 60.0 * az.cos(), j[2] + 60.0],
+                        8.0,
+                    ),
+                ]);
+            }
+            plants += 1;
+            for _ in 0..20 {
+                let p = |next: &mut dyn FnMut() -> f64| {
+                    [
+                        next() * 1000.0 - 400.0,
+                        next() * 700.0 + 200.0,
+                        next() * 700.0 + 100.0,
+                    ]
+                };
+                let (a, b) = (p(&mut next), p(&mut next));
+                let (ta, tb) = (tool_at(a), tool_at(b));
+                let clear = contact::sweep_poses(&ta, &tb, 1.0).iter().all(|t| {
+                    tool.iter().all(|e| {
+                        let pa = (t * Point3::from(e.capsule.a)).coords;
+                        let pb = (t * Point3::from(e.capsule.b)).coords;
+                        f.solids.iter().all(|o| {
+                            contact::segment_distance(pa.into(), pb.into(), o.capsule.a, o.capsule.b)
+                                > e.capsule.radius_mm + o.capsule.radius_mm + clearance_mm
+                        })
+                    })
+                });
+                if !clear {
+                    continue;
+                }
+                tested += 1;
+                let before = f.junctions.clone();
+                let mut h = HarvestPhysics::new(cfg.clone(), Box::new(f.clone()));
+                drive(&mut h, &[a, b]);
+                assert!(
+                    h.recorded().is_empty() && h.pending_events().next().is_none(),
+                    "{a:?} -> {b:?}: {:?} {:?}",
+                    h.recorded(),
+                    h.pending_events().collect::<Vec<_>>()
+                );
+                assert_eq!(h.counts(), HarvestCounts::default());
+                assert_eq!(h.field().junctions(), before, "nothing moved");
+            }
+        }
+        assert!(tested > 100, "{tested} clear paths on {plants} plants");
     }
 
     #[test]
