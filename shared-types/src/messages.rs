@@ -24,6 +24,16 @@ pub struct PixelBox {
 }
 
 impl PixelBox {
+    /// The box of half sides `half_px` (x, y) around `center_px`.
+    pub fn around(center_px: [f64; 2], half_px: [f64; 2]) -> Self {
+        Self {
+            x_min_px: (center_px[0] - half_px[0]) as f32,
+            y_min_px: (center_px[1] - half_px[1]) as f32,
+            x_max_px: (center_px[0] + half_px[0]) as f32,
+            y_max_px: (center_px[1] + half_px[1]) as f32,
+        }
+    }
+
     pub fn width_px(&self) -> f32 {
         self.x_max_px - self.x_min_px
     }
@@ -150,7 +160,20 @@ pub const TRACK_FLAG_STABLE: u32 = 1 << 0;
 pub const TRACK_FLAG_HAS_RAW_POINT: u32 = 1 << 1;
 /// Track flag: `point_smoothed_camera_mm` holds a smoothed point.
 pub const TRACK_FLAG_HAS_SMOOTHED_POINT: u32 = 1 << 2;
-const TRACK_FLAGS_KNOWN: u32 = TRACK_FLAG_STABLE | TRACK_FLAG_HAS_RAW_POINT | TRACK_FLAG_HAS_SMOOTHED_POINT;
+/// Track flag: `point_base_mm` holds the smoothed point in the robot base frame, kept by the
+/// tracker across camera motion (the frames it came from had a valid camera pose).
+pub const TRACK_FLAG_HAS_BASE_POINT: u32 = 1 << 3;
+/// Track flag: this frame's depth was read behind a nearer surface (a leaf) that covers the
+/// box center: the junction is occluded from this viewpoint.
+pub const TRACK_FLAG_OCCLUDED: u32 = 1 << 4;
+/// Track flag: confirmed (matched in enough frames to count as a target, not a one-off).
+pub const TRACK_FLAG_CONFIRMED: u32 = 1 << 5;
+const TRACK_FLAGS_KNOWN: u32 = TRACK_FLAG_STABLE
+    | TRACK_FLAG_HAS_RAW_POINT
+    | TRACK_FLAG_HAS_SMOOTHED_POINT
+    | TRACK_FLAG_HAS_BASE_POINT
+    | TRACK_FLAG_OCCLUDED
+    | TRACK_FLAG_CONFIRMED;
 
 /// One tracked junction.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Pod, Zeroable, ZeroCopySend)]
@@ -165,6 +188,15 @@ pub struct Track {
     pub point_raw_camera_mm: [f32; 3],
     /// 3-sigma-filtered, exponentially smoothed point in the camera frame.
     pub point_smoothed_camera_mm: [f32; 3],
+    /// The smoothed point in the robot base frame (`TRACK_FLAG_HAS_BASE_POINT`): the point
+    /// planning aims at. With a moving camera it is the filtered state itself; the camera-frame
+    /// point is this one seen from the list's `base_T_camera`.
+    pub point_base_mm: [f32; 3],
+    /// How far the picking point can be trusted, 0..=1 (0 without a point): the share of the
+    /// box's lower half that showed the surface the depth was read from, smoothed over the
+    /// frames with depth, halved while the point is not stable (docs/tracking.md).
+    pub point_confidence: f32,
+    /// The detector's confidence of the last matched detection.
     pub confidence: f32,
     /// A [`TrackState`] value.
     pub state: u32,
@@ -239,8 +271,13 @@ impl TrackList {
             v.extend_from_slice(&t.center_filtered_px);
             v.extend_from_slice(&t.point_raw_camera_mm);
             v.extend_from_slice(&t.point_smoothed_camera_mm);
+            v.extend_from_slice(&t.point_base_mm);
+            v.push(t.point_confidence);
             if !all_finite_f32(&v) {
                 return Err(RejectReason::NonFinite);
+            }
+            if !(0.0..=1.0).contains(&t.point_confidence) {
+                return Err(RejectReason::OutOfRange);
             }
         }
         Ok(())
@@ -381,12 +418,15 @@ pub enum PickOutcome {
     Aborted = 2,
     /// Refused before any motion (workspace, IK, controller fault).
     Refused = 3,
+    /// Nobody knows how the pick ended (planning's verdict when neither a result nor hwio's
+    /// pick journal tells): the fruit may be gone. hwio never sends it.
+    Unknown = 4,
 }
 
 impl PickOutcome {
     pub fn from_u32(v: u32) -> Option<Self> {
         use PickOutcome::*;
-        [Success, Failed, Aborted, Refused]
+        [Success, Failed, Aborted, Refused, Unknown]
             .into_iter()
             .find(|p| *p as u32 == v)
     }
@@ -427,7 +467,8 @@ impl PickResult {
         if self.format_version != FORMAT_VERSION {
             return Err(RejectReason::WrongFormatVersion);
         }
-        if PickOutcome::from_u32(self.outcome).is_none() {
+        // hwio knows how its picks end: "unknown" is planning's word, never an answer.
+        if PickOutcome::from_u32(self.outcome).is_none_or(|o| o == PickOutcome::Unknown) {
             return Err(RejectReason::UnknownEnumValue);
         }
         Ok(())
@@ -478,10 +519,12 @@ pub enum StageId {
     Hwio = 5,
     Sim = 6,
     Probe = 7,
+    /// The operator page (`pepper-operator`): supervised like the others, never critical.
+    Operator = 8,
 }
 
 impl StageId {
-    pub const ALL: [StageId; 7] = [
+    pub const ALL: [StageId; 8] = [
         StageId::Capture,
         StageId::Inference,
         StageId::Tracking,
@@ -489,6 +532,7 @@ impl StageId {
         StageId::Hwio,
         StageId::Sim,
         StageId::Probe,
+        StageId::Operator,
     ];
 
     pub fn from_u32(v: u32) -> Option<Self> {
@@ -505,6 +549,7 @@ impl StageId {
             StageId::Hwio => "hwio",
             StageId::Sim => "sim",
             StageId::Probe => "probe",
+            StageId::Operator => "operator",
         }
     }
 
@@ -648,6 +693,9 @@ pub struct SupervisorStatus {
     pub supervisor_pid: u32,
     /// 1 when every stage is healthy.
     pub all_healthy: u32,
+    /// What the operator holds: an [`crate::OperatorMode`] value.
+    pub operator_mode: u32,
+    pub _pad: u32,
     pub time_ns: u64,
     pub uptime_ns: u64,
     pub stages: [StageStatus; MAX_SUPERVISED_STAGES],
@@ -673,6 +721,9 @@ impl SupervisorStatus {
         }
         if self.count as usize > MAX_SUPERVISED_STAGES {
             return Err(RejectReason::CountOverCapacity);
+        }
+        if crate::OperatorMode::from_u32(self.operator_mode).is_none() {
+            return Err(RejectReason::UnknownEnumValue);
         }
         for s in self.as_slice() {
             if StageId::from_u32(s.stage).is_none() || StageState::from_u32(s.state).is_none() {
@@ -857,6 +908,17 @@ mod tests {
         l.tracks[0].point_smoothed_camera_mm[2] = f32::INFINITY;
         assert_eq!(l.validate(), Err(RejectReason::NonFinite));
         l.tracks[0].point_smoothed_camera_mm[2] = 500.0;
+        l.tracks[0].point_base_mm[0] = f32::NAN;
+        assert_eq!(l.validate(), Err(RejectReason::NonFinite));
+        l.tracks[0].point_base_mm[0] = 100.0;
+        l.tracks[0].point_confidence = 1.5;
+        assert_eq!(l.validate(), Err(RejectReason::OutOfRange));
+        l.tracks[0].point_confidence = 0.8;
+        l.tracks[0].flags = TRACK_FLAG_HAS_BASE_POINT | TRACK_FLAG_OCCLUDED | TRACK_FLAG_CONFIRMED;
+        assert_eq!(l.validate(), Ok(()));
+        l.tracks[0].flags = 1 << 6;
+        assert_eq!(l.validate(), Err(RejectReason::UnknownEnumValue));
+        l.tracks[0].flags = 0;
         l.frame_flags = crate::FRAME_FLAG_POSE_VALID;
         l.base_T_camera = [0.0; 16];
         assert_eq!(l.validate(), Err(RejectReason::BadTransform));
@@ -882,6 +944,12 @@ mod tests {
         res.format_version = FORMAT_VERSION;
         res.outcome = 9;
         assert_eq!(res.validate(), Err(RejectReason::UnknownEnumValue));
+        res.outcome = PickOutcome::Unknown as u32;
+        assert_eq!(
+            res.validate(),
+            Err(RejectReason::UnknownEnumValue),
+            "never an answer"
+        );
         res.outcome = PickOutcome::Aborted as u32;
         assert_eq!(res.validate(), Ok(()));
     }

@@ -46,6 +46,9 @@ enum Command {
     Effector(pepper_hwio::cli::EffectorArgs),
     /// Arm bring-up: status, home, stop, reset, move X Y Z [RX RY RZ].
     Arm(pepper_hwio::cli::ArmArgs),
+    /// Detect junctions offline in a folder of images or a .bag, like `yolo predict`: YOLO label
+    /// files with confidences, a JSON summary, annotated images on request.
+    Detect(pepper_supervisor::detect::DetectArgs),
     /// Track MOTChallenge detections offline (image plane), writing MOTChallenge results.
     Track(pepper_tracking::TrackArgs),
     /// The paper's experiments, regenerated as a report.
@@ -86,6 +89,9 @@ enum Command {
         finish_timeout_s: u64,
         #[arg(long)]
         json: bool,
+        /// Write the restart and arm-stop histograms (PNG and SVG) into this folder.
+        #[arg(long)]
+        figures: Option<PathBuf>,
     },
     /// Configuration tools.
     Config {
@@ -133,6 +139,11 @@ enum EvalCommand {
     Tracking(pepper_tracking::EvalTrackingArgs),
     /// Whole closed-loop harvests through every process: Table 7, Figure 17 and ablations.
     Harvest(EvalHarvestArgs),
+    /// Redraw the figures (PNG and SVG) of an `eval harvest` report folder from its report.json.
+    Figures {
+        /// The report folder (with report.json).
+        dir: PathBuf,
+    },
 }
 
 #[derive(clap::Args)]
@@ -199,9 +210,29 @@ fn main() -> ExitCode {
             command: CalibrateCommand::Collect(args),
         } => tool(pepper_planning::hand_eye_collect::run_collect(&args).map(|_| ())),
         Command::Track(args) => tool(pepper_tracking::run_track(&args)),
+        Command::Detect(args) => match pepper_supervisor::detect::run_detect(&args) {
+            Ok(outcome) => {
+                if pepper_supervisor::detect::report(&args.out, &outcome) {
+                    ExitCode::SUCCESS
+                } else {
+                    ExitCode::FAILURE
+                }
+            }
+            Err(e) => {
+                eprintln!("pepper detect: {e:#}");
+                ExitCode::from(2)
+            }
+        },
         Command::Eval {
             command: EvalCommand::Tracking(args),
         } => tool(pepper_tracking::run_eval_tracking(&args)),
+        Command::Eval {
+            command: EvalCommand::Figures { dir },
+        } => tool(pepper_supervisor::figures::from_report(&dir).map(|written| {
+            for w in written {
+                eprintln!("figure {} and {}", w.png.display(), w.svg.display());
+            }
+        })),
         Command::Eval {
             command: EvalCommand::Harvest(a),
         } => {
@@ -296,6 +327,7 @@ fn main() -> ExitCode {
             recover_timeout_s,
             finish_timeout_s,
             json,
+            figures,
         } => {
             let Some(cfg) = load_config(&config) else {
                 return ExitCode::from(2);
@@ -315,6 +347,12 @@ fn main() -> ExitCode {
                         println!("{}", report.json());
                     } else {
                         report.print();
+                    }
+                    if let Some(dir) = &figures {
+                        match pepper_supervisor::figures::chaos(dir, &report) {
+                            Ok(w) => w.iter().for_each(|f| eprintln!("figure {}", f.png.display())),
+                            Err(e) => eprintln!("chaos figures not written: {e}"),
+                        }
                     }
                     let bad = report.not_recovered() > 0
                         || report.duplicate_picks.unwrap_or(0) > 0
@@ -354,8 +392,6 @@ fn main() -> ExitCode {
                 }
                 None => None,
             };
-            // The operator page runs beside the supervision loop; it stops when `pepper run` ends.
-            let _page = pepper_supervisor::operator::start(&cfg);
             match run(
                 &cfg,
                 &RunOptions {

@@ -11,7 +11,7 @@ use pepper_planning::session::PlanningSession;
 use pepper_shared_types::ipc::{create_node, MessageSubscriber, PendingRequest, RequestClient};
 use pepper_shared_types::stage::{run_stage, StageRuntime, RESTARTS_ENV};
 use pepper_shared_types::time::monotonic_ns;
-use pepper_shared_types::{ArmState, PickRequest, PickResult, StageId, TrackList};
+use pepper_shared_types::{ArmState, PickId, PickRequest, PickResult, StageId, TrackId, TrackList};
 use std::time::Duration;
 
 #[derive(Parser)]
@@ -74,16 +74,16 @@ fn start_session(config: &pepper_config::Config, new_run: bool) -> anyhow::Resul
     let session = PlanningSession::start(log, settings, mode, &config.to_toml())
         .with_context(|| format!("starting a run in {}", path.display()))?;
     let info = session.info();
+    let open = info.unsettled.iter().filter(|a| a.outcome.is_none()).count();
     log::info!(
-        "harvest log {}: {} run {} (epoch {}), {} frozen target(s) and {} attempt(s) restored, {} pick(s) \
-         left in flight by the last planning process closed as aborted",
+        "harvest log {}: {} run {} (epoch {}), {} frozen target(s) and {} attempt(s) restored, {open} pick(s) \
+         left in flight by the last planning process (settled from hwio's pick journal before anything else)",
         path.display(),
         if info.resumed { "resumed" } else { "new" },
         info.run_id,
         info.epoch,
         info.memory.frozen.len(),
         info.memory.attempts,
-        info.closed_unfinished
     );
     Ok(session)
 }
@@ -94,9 +94,9 @@ fn report(event: DriverEvent, runtime: &mut StageRuntime, service: &str, run_id:
             runtime.count_out();
             let [x, y, z] = r.target_base_mm;
             log::info!(
-                "pick request {:#x}: track {:#x} at base ({x:.1}, {y:.1}, {z:.1}) mm",
-                r.request_id,
-                r.track_id
+                "pick request {}: track {} at base ({x:.1}, {y:.1}, {z:.1}) mm",
+                PickId(r.request_id),
+                TrackId(r.track_id)
             );
         }
         DriverEvent::Settled(s) => {
@@ -104,9 +104,9 @@ fn report(event: DriverEvent, runtime: &mut StageRuntime, service: &str, run_id:
                 .freeze
                 .map_or(String::new(), |f| format!(", frozen ({})", f.reason.as_str()));
             log::info!(
-                "pick {:#x} track {:#x}: {} ({}); committed{freeze}",
-                s.request_id,
-                s.track_id,
+                "pick {} track {}: {} ({}); committed{freeze}",
+                PickId(s.request_id),
+                TrackId(s.track_id),
                 outcome_name(s.outcome),
                 s.reason
             );
@@ -133,6 +133,12 @@ fn report(event: DriverEvent, runtime: &mut StageRuntime, service: &str, run_id:
         ),
         DriverEvent::Rejected { what, reason } => runtime.reject(what, reason),
         DriverEvent::Unexpected(what) => log::warn!("ignored: {what}"),
+        DriverEvent::AwaitingJournal { request_id, why } => {
+            log::info!(
+                "pick {}: nothing new is picked until its end is known: {why}",
+                PickId(request_id)
+            )
+        }
         DriverEvent::Completed => {
             log::info!("harvest task complete: run {run_id} ended in the harvest log")
         }
@@ -152,7 +158,9 @@ fn run(config: &pepper_config::Config, new_run: bool) -> anyhow::Result<()> {
     let mut runtime = StageRuntime::new(&node, ns, StageId::Planning, period)?;
     let session = start_session(config, new_run)?;
     let run_id = session.run_id();
-    let mut driver = PlanningDriver::new(session, config.planning.pick_server_retry_ms);
+    let journal = config.pick_journal_path();
+    log::info!("pick ends read from hwio's pick journal {}", journal.display());
+    let mut driver = PlanningDriver::new(session, config.planning.pick_server_retry_ms).with_journal(journal);
     while node.wait(Duration::ZERO).is_ok() {
         runtime.tick();
         tracks.wait(period)?;
@@ -182,8 +190,8 @@ fn run(config: &pepper_config::Config, new_run: bool) -> anyhow::Result<()> {
         ];
     }
     if let Some(r) = driver.in_flight() {
-        // The next planning process closes it as aborted from the log.
-        log::warn!("stopping with pick {:#x} in flight", r.request_id);
+        // The next planning process settles it from hwio's pick journal.
+        log::warn!("stopping with pick {} in flight", PickId(r.request_id));
     }
     log::info!(
         "termination requested: {} pick(s) sent, {} outcome(s) committed",
