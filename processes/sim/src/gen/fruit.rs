@@ -144,6 +144,12 @@ impl Builder {
         if jb[0] < margin || jb[1] < margin || jb[2] > w - margin || jb[3] > h - margin {
             return false;
         }
+        // Where a pot stands at the envelope's edge (the row's far end, high up), a fruit
+        // hanging beyond the arm's reach is not kept: the field holds what an operator would
+        // set in front of the arm (docs/sim.md "Field layout").
+        if self.w.spec.sim.layout == pepper_config::FieldLayout::Envelope && !self.pickable(&d.junction) {
+            return false;
+        }
         let tip = math::add(d.junction, math::scale(d.axis, d.length));
         for p in &self.w.plants {
             if tip[2] < p.pot_base_mm[2] + p.pot_height_mm + 25.0

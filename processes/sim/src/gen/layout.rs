@@ -26,19 +26,14 @@ impl Builder {
         if sim.layout == FieldLayout::Free {
             return self.rng.random_range(lo..=hi);
         }
-        // Every candidate distance: (samples the camera sees, of which the arm can pick).
+        // Every candidate distance where the seen zone is wholly pickable (a miss ends the
+        // check early: world generation runs at every stage start).
         let n = ((hi - NEAREST_MM) / STEP_MM).floor().max(0.0) as usize;
-        let scored: Vec<(f64, usize, usize)> = (0..=n)
-            .map(|k| {
-                let d = NEAREST_MM + k as f64 * STEP_MM;
-                let (seen, inside) = self.zone_coverage(d, lateral_mm);
-                (d, seen, inside)
-            })
-            .collect();
-        let full: Vec<f64> = scored
+        let distances: Vec<f64> = (0..=n).map(|k| NEAREST_MM + k as f64 * STEP_MM).collect();
+        let full: Vec<f64> = distances
             .iter()
-            .filter(|(_, seen, inside)| *seen > 0 && inside == seen)
-            .map(|(d, _, _)| *d)
+            .copied()
+            .filter(|d| self.zone_fits(*d, lateral_mm))
             .collect();
         let in_band: Vec<f64> = full.iter().copied().filter(|d| *d >= lo && *d <= hi).collect();
         let pick = |rng: &mut ChaCha8Rng, v: &[f64]| v[rng.random_range(0..v.len())];
@@ -50,7 +45,15 @@ impl Builder {
             let near: Vec<f64> = full.iter().copied().filter(|d| *d >= far - 60.0).collect();
             pick(&mut self.rng, &near)
         } else {
-            // Nowhere wholly inside (a very wide row): the distance that covers most of it.
+            // Nowhere wholly inside (a very wide row): the distance that covers most of it
+            // (samples the camera sees, of which the arm can pick).
+            let scored: Vec<(f64, usize, usize)> = distances
+                .iter()
+                .map(|d| {
+                    let (seen, inside) = self.zone_coverage(*d, lateral_mm);
+                    (*d, seen, inside)
+                })
+                .collect();
             let best = scored.iter().map(|(_, _, c)| *c).max().unwrap_or(0);
             let v: Vec<f64> = scored
                 .iter()
@@ -91,7 +94,14 @@ impl Builder {
             // The stem leans any way by up to 0.12 rad over its height above the soil, and its
             // wobble adds as much again; fruit hang 35-110 mm from it, facing the camera within 1.2 rad.
             let lean = 0.22 * (z - base[2] - pot_lo).max(0.0);
-            for (dx, dy) in [(0.0, 0.0), (1.0, 0.0), (-1.0, 0.0), (0.0, 1.0), (0.0, -1.0)] {
+            for j in 0..=8 {
+                // The unleaned axis, then eight lean directions.
+                let (dx, dy) = if j == 0 {
+                    (0.0, 0.0)
+                } else {
+                    let t = f64::from(j) * std::f64::consts::FRAC_PI_4;
+                    (t.cos(), t.sin())
+                };
                 let stem = [base[0] + lean * dx, base[1] + lean * dy, z];
                 out.push(stem);
                 for rho in [35.0, 75.0, 110.0] {
@@ -105,35 +115,47 @@ impl Builder {
         out
     }
 
-    /// Of the zone's samples, how many the design camera sees (a fruit the camera cannot see
-    /// is not kept: `fruit_fits`) and how many of those the arm can pick.
-    fn zone_coverage(&self, dist_mm: f64, lateral_mm: f64) -> (usize, usize) {
-        let e = self.w.spec.envelope;
+    /// The zone's samples the design camera sees (a fruit the camera cannot see is not kept:
+    /// `fruit_fits`).
+    fn seen_samples(&self, dist_mm: f64, lateral_mm: f64) -> Vec<Vec3> {
         let (w, h) = (self.renderer.width() as f64, self.renderer.height() as f64);
         let margin = 30.0;
-        let seen: Vec<Vec3> = self
-            .zone_samples(dist_mm, lateral_mm)
+        self.zone_samples(dist_mm, lateral_mm)
             .into_iter()
             .filter(|p| {
                 self.project(*p)
                     .is_some_and(|[u, v]| u >= margin && v >= margin && u <= w - margin && v <= h - margin)
             })
-            .collect();
-        // Room to spare where the envelope ends: deeper along the approach, higher up and
-        // farther out from the base column (where the box and the reach bind).
+            .collect()
+    }
+
+    /// A sample the arm can pick with room to spare where the envelope ends: deeper along the
+    /// approach, higher up and farther out from the base column (where the box and the reach
+    /// bind).
+    pub(super) fn pickable(&self, p: &Vec3) -> bool {
+        let e = &self.w.spec.envelope;
         let a = e.approach_axis();
         let deeper = math::scale(math::normalize([a.x, a.y, 0.0]), AIM_MARGIN_MM);
-        let inside = seen
-            .iter()
-            .filter(|p| {
-                let out = math::scale(math::normalize([p[0], p[1], 0.0]), AIM_MARGIN_MM);
-                e.contains(**p)
-                    && e.contains(math::add(**p, deeper))
-                    && e.contains(math::add(**p, out))
-                    && e.contains(math::add(**p, [0.0, 0.0, AIM_MARGIN_MM]))
-            })
-            .count();
+        let out = math::scale(math::normalize([p[0], p[1], 0.0]), AIM_MARGIN_MM);
+        e.contains(*p)
+            && e.contains(math::add(*p, deeper))
+            && e.contains(math::add(*p, out))
+            && e.contains(math::add(*p, [0.0, 0.0, AIM_MARGIN_MM]))
+    }
+
+    /// Of the zone's samples, how many the design camera sees and how many of those the arm
+    /// can pick.
+    fn zone_coverage(&self, dist_mm: f64, lateral_mm: f64) -> (usize, usize) {
+        let seen = self.seen_samples(dist_mm, lateral_mm);
+        let inside = seen.iter().filter(|p| self.pickable(p)).count();
         (seen.len(), inside)
+    }
+
+    /// Every seen sample is pickable (and some are seen); the highest first, where the reach
+    /// binds, so that a miss is found early.
+    fn zone_fits(&self, dist_mm: f64, lateral_mm: f64) -> bool {
+        let seen = self.seen_samples(dist_mm, lateral_mm);
+        !seen.is_empty() && seen.iter().rev().all(|p| self.pickable(p))
     }
 }
 
@@ -152,9 +174,11 @@ mod tests {
     }
 
     /// The check, for the built-in defaults and for config/sim.toml (what `pepper run`
-    /// and `pepper eval harvest` use): three-plant fields with the default layout, the first 20
-    /// seeds, every fruit lies where the arm can pick it (gripping pose, P and the advance, with
-    /// the tool). The free layout on the same seeds leaves fruit out of reach, so this fails if
+    /// and `pepper eval harvest` use): three-plant fields with the default layout, seeds 0-20
+    /// (`pepper eval harvest` starts at seed 1), every fruit lies where the arm can pick it: the
+    /// FR5's closed-form IK with the 185 mm tool has a solution at the picking orientation for
+    /// its junction, its approach point P and the advance between them, all inside the
+    /// workspace box that hwio enforces. The free layout on the same seeds leaves fruit out of reach, so this fails if
     /// the layout stops using the envelope.
     #[test]
     fn default_fields_put_every_fruit_inside_the_picking_envelope() {
@@ -170,7 +194,7 @@ mod tests {
         let shipped = Config::from_toml_str(&text, &sim_toml).expect("config/sim.toml parses");
         for (name, base) in [("defaults", Config::default()), ("config/sim.toml", shipped)] {
             let (mut fruit, mut outside, mut free_outside, mut levels) = (0, Vec::new(), 0, [0usize; 4]);
-            for seed in 1..=20 {
+            for seed in 0..=20 {
                 let w = world(&base, seed, FieldLayout::Envelope);
                 assert_eq!(w.plants.len(), 3);
                 let e = w.spec.envelope;
@@ -187,9 +211,9 @@ mod tests {
                 }
             }
             eprintln!(
-                "{name}: {fruit} fruit on 20 fields, levels {levels:?}, free layout outside {free_outside}"
+                "{name}: {fruit} fruit on 21 fields, levels {levels:?}, free layout outside {free_outside}"
             );
-            assert!(fruit >= 60, "{name}: {fruit} fruit on 20 fields");
+            assert!(fruit >= 63, "{name}: {fruit} fruit on 21 fields");
             assert!(
                 outside.is_empty(),
                 "{name}: {} of {fruit} fruit out of reach: {outside:?}",
