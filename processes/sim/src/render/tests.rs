@@ -9,6 +9,9 @@ fn world(seed: u64) -> World {
     cfg.camera.width = 640;
     cfg.camera.height = 360;
     cfg.sim.seed = seed;
+    // The free layout: a full view of fruit, leaves and their highlights for the render paths
+    // to agree on (the picking layout's nearer view holds fewer fruit).
+    cfg.sim.layout = pepper_config::FieldLayout::Free;
     World::from_config(&cfg).expect("world")
 }
 
