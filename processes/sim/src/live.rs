@@ -4,31 +4,17 @@
 //! World time is one clock for every process: `CLOCK_MONOTONIC - epoch`, so the sway the
 //! renderer draws is the sway the harvest physics grips.
 
-use crate::emulators::harvest::{FieldModel, Junction};
+use crate::contact::PlantSolid;
+use crate::emulators::harvest::{FieldModel, Junction, PhysicsEvent};
 use crate::world::World;
 use pepper_shared_types::{
     SimWorldState, FORMAT_VERSION, MAX_SIM_FRUIT, MAX_SIM_PLANTS, SIM_FLAG_ARM_IN_MOTION,
 };
 use std::sync::{Arc, Mutex, MutexGuard};
 
-/// What happened to the field, for the ground-truth event log.
-#[derive(Debug, Clone, PartialEq, serde::Serialize)]
-#[serde(tag = "event", rename_all = "snake_case")]
-pub enum FieldEvent {
-    Harvested {
-        fruit_id: u32,
-        world_time_s: f64,
-    },
-    Displaced {
-        fruit_id: u32,
-        delta_base_mm: [f64; 3],
-        world_time_s: f64,
-    },
-    Damaged {
-        fruit_id: u32,
-        world_time_s: f64,
-    },
-}
+/// What happened to the field, for the ground-truth event log (one JSON object a line, tagged
+/// by `event`): the harvest physics' events, with what hit what.
+pub type FieldEvent = PhysicsEvent;
 
 /// A world shared between threads, with its clock.
 #[derive(Clone)]
@@ -153,44 +139,41 @@ impl FieldModel for SimField {
             .collect()
     }
 
+    fn solids(&self) -> Vec<PlantSolid> {
+        let t = self.live.time_s();
+        self.live.lock().solids_now(t)
+    }
+
     fn mark_harvested(&mut self, fruit_id: u64) {
         let Ok(id) = u32::try_from(fruit_id) else { return };
-        let t = self.live.time_s();
         match self.live.lock().mark_harvested(id) {
-            Ok(()) => {
-                log::info!("fruit {id} harvested");
-                self.live.push_event(FieldEvent::Harvested {
-                    fruit_id: id,
-                    world_time_s: t,
-                });
-            }
+            Ok(()) => log::info!("fruit {id} cut"),
             Err(e) => log::warn!("harvest of fruit {id} ignored: {e}"),
         }
     }
 
     fn displace(&mut self, fruit_id: u64, delta_base_mm: [f64; 3]) {
         let Ok(id) = u32::try_from(fruit_id) else { return };
-        let t = self.live.time_s();
-        match self.live.lock().displace(id, delta_base_mm) {
-            Ok(()) => self.live.push_event(FieldEvent::Displaced {
-                fruit_id: id,
-                delta_base_mm,
-                world_time_s: t,
-            }),
-            Err(e) => log::warn!("push of fruit {id} ignored: {e}"),
+        if let Err(e) = self.live.lock().displace(id, delta_base_mm) {
+            log::warn!("push of fruit {id} ignored: {e}");
         }
     }
 
-    fn damage(&mut self, fruit_id: u64) {
-        let Ok(id) = u32::try_from(fruit_id) else { return };
-        let t = self.live.time_s();
-        match self.live.lock().mark_damaged(id) {
-            Ok(()) => self.live.push_event(FieldEvent::Damaged {
-                fruit_id: id,
-                world_time_s: t,
-            }),
-            Err(e) => log::warn!("damage at fruit {id} ignored: {e}"),
+    fn now_s(&self) -> f64 {
+        self.live.time_s()
+    }
+
+    fn record(&mut self, event: &PhysicsEvent) {
+        if let PhysicsEvent::Damaged {
+            target_fruit_id: Some(id),
+            ..
+        } = event
+        {
+            if let Ok(id) = u32::try_from(*id) {
+                let _ = self.live.lock().mark_damaged(id);
+            }
         }
+        self.live.push_event(event.clone());
     }
 }
 
@@ -256,12 +239,146 @@ mod tests {
         assert_eq!(s.fruit_offset_mm[js[0].fruit_id as usize - 1], [0.0, 0.0, 20.0]);
         assert_eq!(s.world_time_ns, 2_000_000_000);
         assert_eq!(s.flags & SIM_FLAG_ARM_IN_MOTION, SIM_FLAG_ARM_IN_MOTION);
+        // Events are the physics' to say: changing the world records none by itself.
+        assert!(live.take_events().is_empty());
+        field.record(&PhysicsEvent::Harvested {
+            fruit_id: js[1].fruit_id,
+            world_time_s: field.now_s(),
+        });
         let ev = live.take_events();
-        assert_eq!(ev.len(), 2);
+        assert_eq!(ev.len(), 1);
+        assert!(
+            matches!(ev[0], PhysicsEvent::Harvested { world_time_s, .. } if (world_time_s - 2.0).abs() < 1e-9)
+        );
         assert!(field.junctions()[1].harvested);
         // The displaced junction moved by the push (sway is the same at the same time).
         let moved = field.junctions()[0].position_base_mm[2] - js[0].position_base_mm[2];
         assert!((moved - 20.0).abs() < 1e-6, "{moved}");
+    }
+
+    /// A push is a state of the world, not a note: the harvest physics' tool, swept sideways
+    /// into an unoccluded fruit's flank, moves it in the live world by exactly the pushes it
+    /// reports, and the renderer draws the fruit where it went (its pixels move as its
+    /// projected junction does).
+    #[test]
+    fn a_pushed_fruit_is_drawn_where_it_went() {
+        use crate::contact::PlantElement;
+        use crate::emulators::harvest::{HarvestPhysics, HarvestPhysicsConfig};
+        use crate::render::{Renderer, Window};
+        use nalgebra::{Isometry3, Translation3, UnitQuaternion};
+        let mut cfg = pepper_config::Config::default();
+        cfg.camera.width = 640;
+        cfg.camera.height = 360;
+        cfg.sim.seed = 7;
+        let world = World::from_config(&cfg).expect("world");
+        let cam = world.spec.design_base_T_camera();
+        let camera_T_base = cam.inverse();
+        let mut r = Renderer::new(world.spec.camera);
+        let full = Window::full(r.width(), r.height());
+        // The fruit's own pixels (body, calyx, peduncle) and their centroid.
+        let centroid = |r: &Renderer, own: &[u16]| -> (usize, [f64; 2]) {
+            let (mut n, mut su, mut sv) = (0usize, 0.0, 0.0);
+            for (i, id) in r.ids.iter().enumerate() {
+                if own.contains(id) {
+                    n += 1;
+                    su += (i % r.width()) as f64;
+                    sv += (i / r.width()) as f64;
+                }
+            }
+            (n, [su / n.max(1) as f64, sv / n.max(1) as f64])
+        };
+        r.render_ids(&world, &cam, 0.0, full);
+        // The most visible unoccluded fruit.
+        let (fi, own, before) = (0..world.fruits.len())
+            .filter(|i| world.fruits[*i].design_level.index() == 0)
+            .map(|i| {
+                let own: Vec<u16> = crate::truth::self_ids(&world, i)
+                    .into_iter()
+                    .filter(|id| {
+                        world.fruits[i]
+                            .twig_part
+                            .is_none_or(|t| world.scene.parts[t].pixel_id != *id)
+                    })
+                    .collect();
+                let c = centroid(&r, &own);
+                (i, own, c)
+            })
+            .max_by_key(|(_, _, (n, _))| *n)
+            .expect("an unoccluded fruit on this field");
+        assert!(before.0 > 200, "visible: {before:?}");
+        let id = world.fruits[fi].id;
+        let junction0 = world.fruits[fi].junction_mm;
+        let camera = world.spec.camera;
+        let project = |p: [f64; 3]| camera.project(camera_T_base.apply(p)).expect("in front");
+        let live = LiveWorld::new(world, 0, || 0).expect("live");
+        let field = live.field();
+        let body = field
+            .solids()
+            .into_iter()
+            .filter(|s| s.element == PlantElement::Fruit && s.fruit_id == Some(id))
+            .max_by(|a, b| a.capsule.radius_mm.total_cmp(&b.capsule.radius_mm))
+            .expect("the fruit's body solid");
+        let m: Vec<f64> = (0..3)
+            .map(|k| (body.capsule.a[k] + body.capsule.b[k]) / 2.0)
+            .collect();
+        let rad = body.capsule.radius_mm;
+        let hcfg = HarvestPhysicsConfig::default();
+        let g = hcfg.effector;
+        let mut h = HarvestPhysics::new(hcfg, Box::new(field));
+        // Tool Z along base +Y (the picking orientation), the blade tips level with the body's
+        // middle, half a radius in front of its axis; the tool slides along +X so the +X blade
+        // runs into the body's flank and 15 mm on.
+        let rot = UnitQuaternion::from_euler_angles((-90.0f64).to_radians(), 0.0, 0.0);
+        let tip = g.jaw_length_mm / 2.0;
+        let blade_out = g.open_width_mm / 2.0 + g.jaw_thickness_mm;
+        let y = m[1] - 0.5 * rad - tip;
+        let flank = m[0] - (0.75f64).sqrt() * rad;
+        for x in [flank - blade_out - 80.0, flank - blade_out + 15.0] {
+            h.sweep(&Isometry3::from_parts(Translation3::new(x, y, m[2]), rot));
+        }
+        let pushes: Vec<[f64; 3]> = h
+            .recorded()
+            .iter()
+            .chain(h.pending_events())
+            .filter_map(|e| match e {
+                PhysicsEvent::Pushed {
+                    pushed_fruit_id,
+                    delta_base_mm,
+                    ..
+                } if *pushed_fruit_id == u64::from(id) => Some(*delta_base_mm),
+                _ => None,
+            })
+            .collect();
+        assert!(
+            !pushes.is_empty(),
+            "the blade pushed fruit {id}: {:?}",
+            h.recorded()
+        );
+        let total: Vec<f64> = (0..3).map(|k| pushes.iter().map(|d| d[k]).sum()).collect();
+        let w = live.lock();
+        let moved = w.fruits[fi].displaced_mm;
+        for k in 0..3 {
+            assert!(
+                (moved[k] - total[k]).abs() < 1e-6,
+                "world {moved:?} events {total:?}"
+            );
+        }
+        assert!(moved[0] > 5.0, "pushed along the blade's travel: {moved:?}");
+        assert!(!w.fruits[fi].harvested && h.counts().pushes >= 1);
+        r.render_ids(&w, &cam, 0.0, full);
+        let after = centroid(&r, &own);
+        let (p0, p1) = (project(junction0), project(crate::math::add(junction0, moved)));
+        let expect = [p1[0] - p0[0], p1[1] - p0[1]];
+        let seen = [after.1[0] - before.1[0], after.1[1] - before.1[1]];
+        let norm = (expect[0] * expect[0] + expect[1] * expect[1]).sqrt();
+        assert!(norm > 3.0, "a visible push: {expect:?} px");
+        // The drawn fruit moved with its junction (within a pixel or two of edge effects).
+        let along = (seen[0] * expect[0] + seen[1] * expect[1]) / norm;
+        let off = ((seen[0] - expect[0]).powi(2) + (seen[1] - expect[1]).powi(2)).sqrt();
+        assert!(
+            along > 0.6 * norm && off < 0.4 * norm + 1.5,
+            "drawn {seen:?} px, expected {expect:?} px"
+        );
     }
 
     /// The renderer's pose convention (x, y, z, rx, ry, rz) and the FR5 emulator's kinematics
