@@ -4,9 +4,11 @@
 
 pub mod fr5;
 pub mod harvest;
-pub mod kinematics;
 pub mod rig;
 pub mod stm32;
+
+/// The FR5 model the controller emulator moves (its own crate: planning plans with the same one).
+pub use pepper_kinematics as kinematics;
 
 pub use fr5::{Fr5Emulator, Fr5EmulatorConfig, Fr5PoseHandle, RecordedCommand};
 pub use harvest::{FieldModel, HarvestJaws, HarvestPhysics, HarvestPhysicsConfig, InMemoryField, Junction};
