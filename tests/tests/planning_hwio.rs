@@ -45,11 +45,13 @@ impl Setup {
         let device = dir.join("effector");
         let time_scale = 8.0;
 
-        // Three junctions in front of the camera at different depths (camera Z 310, 360, 420 mm).
+        // Three junctions in front of the camera at different depths (camera Z 310, 360, 420 mm),
+        // and a fourth inside the workspace box but beyond the arm's reach.
         let junctions = vec![
             junction(1, [150.0, 700.0, 420.0]),
             junction(2, [300.0, 650.0, 330.0]),
             junction(3, [220.0, 760.0, 380.0]),
+            junction(4, [650.0, 720.0, 860.0]),
         ];
         // No pushes or damage (the setup's default): every well-aimed close harvests, so the
         // outcome is deterministic.
@@ -124,7 +126,7 @@ impl Setup {
 }
 
 #[test]
-fn planning_and_hwio_pick_every_fruit_depth_first_on_the_emulators() {
+fn planning_and_hwio_pick_every_reachable_fruit_depth_first_on_the_emulators() {
     let setup = Setup::start("planhwio");
     let (rig, junctions, db) = (&setup.rig, &setup.junctions, &setup.db);
     let mut hwio = setup.spawn("pepper-hwio", "ready for picks");
@@ -150,8 +152,15 @@ fn planning_and_hwio_pick_every_fruit_depth_first_on_the_emulators() {
     assert_eq!(
         picked,
         vec![2, 1, 3],
-        "camera depth 310, 360, 420 mm: nearest first, each once"
+        "camera depth 310, 360, 420 mm: nearest first, each once; the one out of reach never"
     );
+    let frozen = log.frozen(run.run_id).expect("frozen");
+    let out_of_reach: Vec<u64> = frozen
+        .iter()
+        .filter(|f| f.reason == "unreachable")
+        .map(|f| f.track_id & 0xffff_ffff)
+        .collect();
+    assert_eq!(out_of_reach, vec![4], "logged once as unreachable: {frozen:?}");
     for a in &attempts {
         assert_eq!(a.outcome.as_deref(), Some("success"), "{a:?}");
         let truth = junctions[(a.track_id & 0xffff_ffff) as usize - 1].position_base_mm;
@@ -169,8 +178,12 @@ fn planning_and_hwio_pick_every_fruit_depth_first_on_the_emulators() {
     }
     let physics = rig.physics.lock().expect("physics");
     assert!(
-        physics.field().junctions().iter().all(|j| j.harvested),
-        "every fruit in the basket"
+        physics
+            .field()
+            .junctions()
+            .iter()
+            .all(|j| j.harvested == (j.fruit_id != 4)),
+        "every reachable fruit in the basket, the other on the plant"
     );
     drop(physics);
 

@@ -7,7 +7,7 @@
 //! link; `main.rs` implements it over `RequestClient<PickRequest, PickResult>`.
 
 use crate::harvest_log::{RunInfo, RunMode};
-use crate::planner::{PlannerError, PlannerState, Settlement};
+use crate::planner::{PlannerError, PlannerState, Settlement, UnreachableTarget};
 use crate::session::{PlanningSession, SessionError, SessionStep};
 use bytemuck::Zeroable;
 use pepper_shared_types::{
@@ -55,6 +55,8 @@ pub enum DriverEvent {
     Sent(PickRequest),
     /// A pick ended and its outcome (and freeze) is committed to the harvest log.
     Settled(Settlement),
+    /// A target out of the arm's reach: frozen in the harvest log, never requested.
+    Unreachable(UnreachableTarget),
     /// No hwio pick server is attached: nothing is picked until one is.
     ServerMissing {
         since_ns: u64,
@@ -217,6 +219,9 @@ impl<P> PlanningDriver<P> {
             Ok(s) => s,
             Err(e) => return self.input_error(e),
         };
+        for u in self.session.take_unreachable() {
+            self.events.push(DriverEvent::Unreachable(u));
+        }
         match step {
             SessionStep::Wait(_) => Ok(()),
             SessionStep::Completed => {

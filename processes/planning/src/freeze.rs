@@ -18,14 +18,18 @@ pub enum FreezeReason {
     RetriesExhausted,
     /// A new track appeared within the freeze radius of a frozen target.
     Inherited,
+    /// Its pick is out of the arm's reach (`crate::reach`): never requested; the harvest log
+    /// keeps the freeze, so it is logged once and stays frozen across restarts.
+    Unreachable,
 }
 
 impl FreezeReason {
-    pub const ALL: [FreezeReason; 4] = [
+    pub const ALL: [FreezeReason; 5] = [
         FreezeReason::Picked,
         FreezeReason::Failed,
         FreezeReason::RetriesExhausted,
         FreezeReason::Inherited,
+        FreezeReason::Unreachable,
     ];
 
     /// The name stored in the harvest log.
@@ -35,6 +39,7 @@ impl FreezeReason {
             FreezeReason::Failed => "failed",
             FreezeReason::RetriesExhausted => "retries_exhausted",
             FreezeReason::Inherited => "inherited",
+            FreezeReason::Unreachable => "unreachable",
         }
     }
 

@@ -11,6 +11,7 @@ pub mod harvest_log;
 pub mod log_cli;
 pub mod planner;
 pub mod pose;
+pub mod reach;
 pub mod session;
 
 #[cfg(test)]

@@ -111,6 +111,14 @@ fn report(event: DriverEvent, runtime: &mut StageRuntime, service: &str, run_id:
                 s.reason
             );
         }
+        DriverEvent::Unreachable(u) => {
+            let [x, y, z] = u.target_base_mm;
+            log::info!(
+                "track {:#x} at base ({x:.1}, {y:.1}, {z:.1}) mm is out of the arm's reach ({}): frozen, not requested",
+                u.track_id,
+                u.why
+            );
+        }
         DriverEvent::ServerMissing {
             since_ns,
             retry_ms,

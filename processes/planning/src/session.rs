@@ -4,7 +4,7 @@
 //! the planner may choose the next one.
 
 use crate::harvest_log::{HarvestLog, LogError, RunMode, Session};
-use crate::planner::{Planner, PlannerError, PlannerSettings, Settlement, TrackVerdict};
+use crate::planner::{Planner, PlannerError, PlannerSettings, Settlement, TrackVerdict, UnreachableTarget};
 use pepper_shared_types::{ArmState, PickRequest, PickResult, TrackList};
 
 /// Errors of a session. `Input` errors are counted and the sample dropped; `Log` errors are
@@ -35,6 +35,8 @@ pub struct PlanningSession {
     planner: Planner,
     log: HarvestLog,
     info: Session,
+    /// Targets the last track lists found out of reach, until the caller takes them.
+    unreachable: Vec<UnreachableTarget>,
 }
 
 impl PlanningSession {
@@ -47,7 +49,12 @@ impl PlanningSession {
     ) -> Result<Self, SessionError> {
         let info = log.start_session(mode, config_snapshot, settings.order)?;
         let planner = Planner::new(settings, info.memory.clone(), info.epoch);
-        Ok(Self { planner, log, info })
+        Ok(Self {
+            planner,
+            log,
+            info,
+            unreachable: Vec::new(),
+        })
     }
 
     pub fn planner(&self) -> &Planner {
@@ -74,6 +81,7 @@ impl PlanningSession {
     pub fn on_track_list(&mut self, list: &TrackList, now_ns: u64) -> Result<SessionStep, SessionError> {
         let report = self.planner.on_track_list(list, now_ns)?;
         self.log.record_freezes(self.info.run_id, &report.new_freezes)?;
+        self.unreachable.extend(report.unreachable);
         match report.verdict {
             TrackVerdict::Pick(plan) => {
                 self.log.record_request(self.info.run_id, &plan)?;
@@ -85,6 +93,11 @@ impl PlanningSession {
             }
             v => Ok(SessionStep::Wait(v)),
         }
+    }
+
+    /// Targets found out of reach since the last call (each is frozen in the log already).
+    pub fn take_unreachable(&mut self) -> Vec<UnreachableTarget> {
+        std::mem::take(&mut self.unreachable)
     }
 
     fn commit(&mut self, s: Settlement) -> Result<Settlement, SessionError> {
@@ -357,9 +370,15 @@ mod tests {
                     let (o, why) = last.expect("picked without a request");
                     prop_assert!(o == "success" || (o == "aborted" && why == INTERRUPTED_BY_RESTART), "{o} {why}");
                 } else {
-                    // Still on the plant: failed, or out of retries; never left untried.
+                    // Still on the plant: failed, or out of retries, or out of the arm's reach
+                    // (frozen so, never requested); never left untried.
+                    let out_of_reach = ids.is_empty()
+                        && log.runs().unwrap().iter().flat_map(|r| log.frozen(r.run_id).unwrap()).any(|z| {
+                            z.reason == "unreachable" && distance_mm(&z.position_base_mm, &f.base_mm) < 15.0
+                        });
                     let settled = matches!(last, Some((o, _)) if o == "failed")
-                        || ids.len() as u32 == 1 + retries;
+                        || ids.len() as u32 == 1 + retries
+                        || out_of_reach;
                     prop_assert!(settled, "fruit {i} left unsettled: {outcomes:?}");
                 }
             }

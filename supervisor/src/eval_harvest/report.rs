@@ -75,9 +75,9 @@ pub(super) fn write_report(
          frame (occlusion level measured from that render); *detected* when a pick was aimed at it \
          (target within 40 mm of its junction) or it was picked; *harvesting success* = picked / \
          detected; *plant damage* = damaging successful picks / successful picks (the harvest \
-         physics' damage events). *Out of reach*: detected fruit whose every pick hwio refused before \
-         moving (outside the arm's reach or the configured workspace); they count against success, \
-         as in the paper.\n\n",
+         physics' damage events). *Out of reach*: detected fruit that planning found out of the arm's \
+         reach (frozen, never requested) or whose every pick hwio refused before moving; they count \
+         against success, as in the paper.\n\n",
     );
     let mut bars: Vec<(String, [Option<f64>; 4])> = Vec::new();
     for v in variants {
@@ -121,6 +121,12 @@ pub(super) fn write_report(
             fmt_pct(all.damage_rate()),
             all.out_of_reach,
             fmt_pct(all.reachable_success_rate())
+        ));
+        md.push_str(&format!(
+            "Picks hwio refused before any motion: {}; targets planning froze as out of the arm's reach \
+             (never requested): {}.\n\n",
+            ts.iter().map(|t| t.refused).sum::<usize>(),
+            ts.iter().map(|t| t.unreachable).sum::<usize>()
         ));
         let cs = cycle_stats(&cycles);
         md.push_str(&format!(
@@ -206,7 +212,7 @@ pub(super) fn write_report(
                 "what": v.what,
                 "trials": ts.iter().map(|t| json!({
                     "seed": t.seed, "completed": t.completed, "wall_s": t.wall_s,
-                    "fruit": t.fruits.len(), "attempts": t.attempts,
+                    "fruit": t.fruits.len(), "attempts": t.attempts, "refused": t.refused, "unreachable": t.unreachable,
                     "picked": t.fruits.iter().filter(|f| f.picked).count(),
                 })).collect::<Vec<_>>(),
                 "table7": rows_json(&rows),

@@ -35,8 +35,8 @@ pub struct FruitResult {
     pub picked: bool,
     /// Picked, and the pick damaged the plant.
     pub damaging_pick: bool,
-    /// Every pick aimed at it was refused by hwio before moving (out of the arm's reach or
-    /// workspace): a detection the arm could not act on.
+    /// Planning found it out of the arm's reach (frozen `unreachable`, never requested), or every
+    /// pick aimed at it was refused by hwio before moving: a detection the arm could not act on.
     pub out_of_reach: bool,
 }
 
@@ -49,23 +49,29 @@ pub type CycleTimes = [f64; 3];
 pub fn score_trial(
     truth: &[TruthFruit],
     attempts: &[AttemptRecord],
+    unreachable_mm: &[[f64; 3]],
     field: &FieldOutcome,
 ) -> (Vec<FruitResult>, Vec<CycleTimes>) {
+    let nearest = |target: &[f64; 3]| {
+        truth
+            .iter()
+            .map(|f| (f.fruit_id, distance_mm(&f.junction_base_mm, target)))
+            .filter(|(_, d)| *d <= MATCH_RADIUS_MM)
+            .min_by(|x, y| x.1.total_cmp(&y.1))
+            .map(|(id, _)| id)
+    };
     let mut aimed = BTreeSet::new();
     let mut moved_for = BTreeSet::new();
     for a in attempts {
-        let nearest = truth
-            .iter()
-            .map(|f| (f.fruit_id, distance_mm(&f.junction_base_mm, &a.target_base_mm)))
-            .filter(|(_, d)| *d <= MATCH_RADIUS_MM)
-            .min_by(|x, y| x.1.total_cmp(&y.1));
-        if let Some((id, _)) = nearest {
+        if let Some(id) = nearest(&a.target_base_mm) {
             aimed.insert(id);
             if a.outcome.as_deref() != Some("refused") {
                 moved_for.insert(id);
             }
         }
     }
+    // Detected and planned, but out of reach: aimed at without a request.
+    aimed.extend(unreachable_mm.iter().filter_map(nearest));
     let fruits = truth
         .iter()
         .map(|f| {
@@ -286,7 +292,7 @@ mod tests {
             harvested: [1].into(),
             damaged: [1, 2].into(),
         };
-        let (fruits, cycles) = score_trial(&truth, &attempts, &field);
+        let (fruits, cycles) = score_trial(&truth, &attempts, &[], &field);
         let rows = table(&fruits);
         let row = |count, detected, picked, damaging, out_of_reach| LevelRow {
             count,
@@ -307,6 +313,10 @@ mod tests {
         assert_eq!(rows[3].success_rate(), None);
         // One successful cycle; phases grouped 1 | 3 | 4, in seconds.
         assert_eq!(cycles, vec![[0.1, 0.3, 0.4]]);
+        // Planning froze the heavy one as out of reach: detected, out of reach, not a pick.
+        let (fruits, cycles) = score_trial(&truth, &attempts, &[[198.0, 801.0, 400.0]], &field);
+        assert_eq!(table(&fruits)[3], row(1, 1, 0, 0, 1));
+        assert_eq!(cycles.len(), 1);
     }
 
     #[test]
@@ -317,7 +327,7 @@ mod tests {
             harvested: [2].into(),
             damaged: BTreeSet::new(),
         };
-        let (fruits, _) = score_trial(&truth, &attempts, &field);
+        let (fruits, _) = score_trial(&truth, &attempts, &[], &field);
         assert!(fruits.iter().all(|f| f.detected));
         assert_eq!(fruits.iter().filter(|f| f.picked).count(), 1);
     }

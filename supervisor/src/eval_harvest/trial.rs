@@ -25,6 +25,10 @@ pub struct Trial {
     pub fruits: Vec<FruitResult>,
     pub cycles: Vec<CycleTimes>,
     pub attempts: usize,
+    /// Picks hwio refused before any motion.
+    pub refused: usize,
+    /// Targets planning froze as out of the arm's reach (never requested).
+    pub unreachable: usize,
     pub aim: Vec<AimError>,
     /// Frame capture to the track list published, ms, per list with tracks.
     pub capture_to_tracks_ms: Vec<f64>,
@@ -184,7 +188,18 @@ fn run_trial(
         .map_err(|e| anyhow!("{}: {e}", db.display()))?;
     let truth = read_first_frame_truth(&dir.join("truth.jsonl"))?;
     let field = read_field_events(&dir.join("truth.events.jsonl"))?;
-    let (fruits, cycles) = score_trial(&truth, &attempts, &field);
+    let unreachable: Vec<[f64; 3]> = log
+        .frozen(run.run_id)
+        .map_err(|e| anyhow!("{}: {e}", db.display()))?
+        .into_iter()
+        .filter(|f| f.reason == "unreachable")
+        .map(|f| f.position_base_mm)
+        .collect();
+    let refused = attempts
+        .iter()
+        .filter(|a| a.outcome.as_deref() == Some("refused"))
+        .count();
+    let (fruits, cycles) = score_trial(&truth, &attempts, &unreachable, &field);
     let aim = aim_errors(&truth, &attempts);
     // The per-frame truth is large and regenerable from the seed; the rest stays for audit.
     let _ = std::fs::remove_file(dir.join("truth.jsonl"));
@@ -196,6 +211,8 @@ fn run_trial(
         fruits,
         cycles,
         attempts: attempts.len(),
+        refused,
+        unreachable: unreachable.len(),
         aim,
         capture_to_tracks_ms,
         planning_p50_ms,

@@ -4,10 +4,11 @@
 use super::*;
 
 /// The schema version this build writes.
-pub const SCHEMA_VERSION: i64 = 1;
+pub const SCHEMA_VERSION: i64 = 2;
 
 /// Migration `i` takes the schema from version `i` to `i + 1`.
-const MIGRATIONS: [&str; SCHEMA_VERSION as usize] = [r#"
+const MIGRATIONS: [&str; SCHEMA_VERSION as usize] = [
+    r#"
 CREATE TABLE runs (
     run_id          INTEGER PRIMARY KEY AUTOINCREMENT,
     started_unix_ms INTEGER NOT NULL,
@@ -63,7 +64,28 @@ CREATE TABLE frozen_targets (
     frozen_unix_ms INTEGER NOT NULL
 );
 CREATE INDEX frozen_by_run ON frozen_targets(run_id);
-"#];
+"#,
+    // 2: targets out of the arm's reach are frozen (never requested) as 'unreachable'. SQLite cannot
+    // change a CHECK constraint in place: the table is copied.
+    r#"
+CREATE TABLE frozen_targets_v2 (
+    frozen_id      INTEGER PRIMARY KEY AUTOINCREMENT,
+    run_id         INTEGER NOT NULL REFERENCES runs(run_id),
+    track_id       INTEGER NOT NULL,
+    x_mm           REAL NOT NULL,
+    y_mm           REAL NOT NULL,
+    z_mm           REAL NOT NULL,
+    reason         TEXT NOT NULL
+                   CHECK (reason IN ('picked', 'failed', 'retries_exhausted', 'inherited', 'unreachable')),
+    attempt_id     INTEGER REFERENCES attempts(attempt_id),
+    frozen_unix_ms INTEGER NOT NULL
+);
+INSERT INTO frozen_targets_v2 SELECT * FROM frozen_targets;
+DROP TABLE frozen_targets;
+ALTER TABLE frozen_targets_v2 RENAME TO frozen_targets;
+CREATE INDEX frozen_by_run ON frozen_targets(run_id);
+"#,
+];
 
 impl HarvestLog {
     /// Opens (creating owner-only if needed) and migrates the log for writing.
@@ -213,6 +235,38 @@ mod tests {
 
     fn mode_of(p: &Path) -> u32 {
         std::fs::metadata(p).unwrap().permissions().mode() & 0o777
+    }
+
+    #[test]
+    fn a_version_1_log_keeps_its_freezes_and_then_takes_unreachable_ones() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("harvest.sqlite");
+        {
+            let conn = Connection::open(&path).unwrap();
+            conn.execute_batch(MIGRATIONS[0]).unwrap();
+            conn.pragma_update(None, "user_version", 1).unwrap();
+            conn.execute_batch(
+                "INSERT INTO runs (started_unix_ms, pick_order, config_snapshot) VALUES (1, 'depth_first', '');
+                 INSERT INTO frozen_targets (run_id, track_id, x_mm, y_mm, z_mm, reason, frozen_unix_ms)
+                 VALUES (1, 7, 1.0, 2.0, 3.0, 'picked', 5);",
+            )
+            .unwrap();
+        }
+        let mut log = HarvestLog::open(&path).unwrap();
+        assert_eq!(log.schema_version().unwrap(), SCHEMA_VERSION);
+        let before = log.frozen(1).unwrap();
+        assert_eq!(before.len(), 1);
+        assert_eq!((before[0].track_id, before[0].reason.as_str()), (7, "picked"));
+        let f = FrozenTarget {
+            track_id: 8,
+            position_base_mm: [650.0, 700.0, 870.0],
+            reason: FreezeReason::Unreachable,
+        };
+        log.record_freezes(1, &[f]).unwrap();
+        let after = log.frozen(1).unwrap();
+        assert_eq!(after.len(), 2);
+        assert_eq!(after[1].reason, "unreachable");
+        assert_eq!(log.load_memory(1).unwrap().frozen.last(), Some(&f));
     }
 
     #[test]

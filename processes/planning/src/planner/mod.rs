@@ -16,6 +16,7 @@ pub use settings::{PlannerError, PlannerMemory, PlannerSettings};
 
 use crate::freeze::{FreezeReason, FreezeSet, FrozenTarget, RetryLedger};
 use crate::pose;
+use crate::reach::Unreachable;
 use nalgebra::Isometry3;
 use pepper_shared_types::{
     ArmState, PickOutcome, PickPhase, PickRequest, PickResult, RejectReason, TrackList, ARM_FLAG_CONNECTED,
@@ -32,6 +33,9 @@ pub const CONFIRMING_BUDGET_FACTOR: u32 = 10;
 const ARM_HISTORY_NS: u64 = 2_000_000_000;
 /// Upper bound on the pose history (the FR5 streams at 125 Hz; 2 s is 250 samples).
 const ARM_HISTORY_MAX: usize = 1024;
+/// Candidates whose reach is checked per track list at most: an unreachable one costs IK with
+/// every seed, and the loop must keep beating.
+const REACH_CHECKS_PER_LIST: usize = 3;
 
 /// Arm-state flags that must all be set before planning issues a pick.
 const ARM_READY_FLAGS: u32 = ARM_FLAG_CONNECTED | ARM_FLAG_STREAM_FRESH | ARM_FLAG_EFFECTOR_OK;
@@ -106,6 +110,17 @@ pub enum TrackVerdict {
 pub struct TrackReport {
     pub verdict: TrackVerdict,
     pub new_freezes: Vec<FrozenTarget>,
+    /// Targets found out of the arm's reach by this list (also in `new_freezes`, as
+    /// `FreezeReason::Unreachable`): never requested.
+    pub unreachable: Vec<UnreachableTarget>,
+}
+
+/// A target no pick can reach, and why.
+#[derive(Debug, Clone, PartialEq)]
+pub struct UnreachableTarget {
+    pub track_id: u64,
+    pub target_base_mm: [f64; 3],
+    pub why: Unreachable,
 }
 
 /// How a pick ended, to be committed to the harvest log before the next pick.
@@ -146,6 +161,8 @@ pub struct PlannerCounters {
     pub rejected: u64,
     pub picks_requested: u64,
     pub inherited_freezes: u64,
+    /// Targets frozen as out of the arm's reach.
+    pub unreachable: u64,
     pub unexpected_results: u64,
     pub timeouts: u64,
 }
@@ -315,6 +332,7 @@ impl Planner {
         TrackReport {
             verdict: TrackVerdict::Ignored(why),
             new_freezes: Vec::new(),
+            unreachable: Vec::new(),
         }
     }
 
@@ -350,17 +368,53 @@ impl Planner {
 
         let Tracks {
             candidates,
-            new_freezes,
+            mut new_freezes,
             unreachable,
             confirming,
         } = self.sort_tracks(list, &base_T_camera);
 
+        // The first candidates in picking order whose pick the arm can make; the ones it cannot
+        // are frozen as unreachable (logged once, never requested).
+        let mut ordered = candidates.clone();
         let order = self.settings.order;
-        let Some(chosen) = candidates
-            .iter()
-            .min_by(|a, b| compare_candidates(order, a, b))
-            .copied()
-        else {
+        ordered.sort_by(|a, b| compare_candidates(order, a, b));
+        let mut out_of_reach = Vec::new();
+        let mut chosen = None;
+        for c in ordered.iter().take(REACH_CHECKS_PER_LIST) {
+            match self.settings.reach.check_target(&c.base_mm) {
+                Ok(_) => {
+                    chosen = Some(*c);
+                    break;
+                }
+                Err(why) => {
+                    let f = FrozenTarget {
+                        track_id: c.track_id,
+                        position_base_mm: c.base_mm,
+                        reason: FreezeReason::Unreachable,
+                    };
+                    self.frozen.freeze(f);
+                    self.counters.unreachable += 1;
+                    new_freezes.push(f);
+                    out_of_reach.push(UnreachableTarget {
+                        track_id: c.track_id,
+                        target_base_mm: c.base_mm,
+                        why,
+                    });
+                }
+            }
+        }
+        let Some(chosen) = chosen else {
+            if !out_of_reach.is_empty() {
+                // Not "no target" yet: the next list may hold a reachable one behind these.
+                return Ok(TrackReport {
+                    verdict: TrackVerdict::NoCandidate {
+                        frames_without_target: self.frames_without_target,
+                        unreachable: unreachable + out_of_reach.len() as u32,
+                    },
+                    new_freezes,
+                    unreachable: out_of_reach,
+                });
+            }
             self.frames_without_target = self.frames_without_target.saturating_add(1);
             // While a track is still being confirmed the field is not done: right after a start
             // the tracker needs some frames before anything is stable. A track that never
@@ -382,7 +436,11 @@ impl Planner {
                     unreachable,
                 }
             };
-            return Ok(TrackReport { verdict, new_freezes });
+            return Ok(TrackReport {
+                verdict,
+                new_freezes,
+                unreachable: out_of_reach,
+            });
         };
 
         self.frames_without_target = 0;
@@ -412,6 +470,7 @@ impl Planner {
         Ok(TrackReport {
             verdict: TrackVerdict::Pick(plan),
             new_freezes,
+            unreachable: out_of_reach,
         })
     }
 
@@ -540,6 +599,41 @@ mod tests {
         // Home (200,300,450), rx = -90: the camera looks along base +Y from (200, 340, 510).
         assert!((expect[0] - 230.0).abs() < 1e-9 && (expect[1] - 760.0).abs() < 1e-9);
         assert!((expect[2] - 550.0).abs() < 1e-9, "{expect:?}");
+    }
+
+    #[test]
+    fn a_target_out_of_reach_is_frozen_once_and_never_requested() {
+        let mut h = Harness::new(settings());
+        // Base (650, 700, 870) mm: inside the workspace box, beyond the FR5's reach.
+        let far = track(1, [450.0, -360.0, 360.0], true);
+        let near = track(2, [30.0, -40.0, 420.0], true);
+        assert!(h
+            .planner
+            .settings
+            .in_workspace(&base_point_of(&far.point_smoothed_camera_mm.map(f64::from))));
+        let r = h.frame(&[far, near]);
+        let TrackVerdict::Pick(p) = r.verdict else {
+            panic!("the reachable target is picked: {:?}", r.verdict)
+        };
+        assert_eq!(
+            p.request.track_id, 2,
+            "depth first would pick track 1; it is out of reach"
+        );
+        assert_eq!(r.unreachable.len(), 1);
+        assert_eq!(r.unreachable[0].track_id, 1);
+        assert!(r
+            .new_freezes
+            .iter()
+            .any(|f| f.track_id == 1 && f.reason == FreezeReason::Unreachable));
+        h.finish(&p, PickOutcome::Success);
+        // From now on it is frozen: not checked again, never requested.
+        for _ in 0..20 {
+            let r = h.frame(&[far]);
+            assert!(r.unreachable.is_empty() && r.new_freezes.is_empty(), "{r:?}");
+            assert!(!matches!(r.verdict, TrackVerdict::Pick(_)), "{:?}", r.verdict);
+        }
+        assert_eq!(h.planner.counters().unreachable, 1);
+        assert_eq!(h.planner.counters().picks_requested, 1);
     }
 
     #[test]

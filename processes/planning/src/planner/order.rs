@@ -336,13 +336,17 @@ mod tests {
                     Candidate { track_id: t.track_id, camera_mm, base_mm: base_point_of(&camera_mm) }
                 })
                 .filter(|c| settings().in_workspace(&c.base_mm))
+                .filter(|c| settings().reach.check_target(&c.base_mm).is_ok())
                 .collect();
             // Two tracks at one spot: the second inherits the first's freeze once it is picked.
             let mut h = Harness::with_memory(settings(), memory);
             let mut picked_depths = Vec::new();
             let budget = settings().frames_without_targets_to_finish * CONFIRMING_BUDGET_FACTOR;
             for _ in 0..(eligible.len() + budget as usize + 5) {
-                match h.frame(&list).verdict {
+                let r = h.frame(&list);
+                // A reachable one within the freeze radius of one out of reach inherits its freeze.
+                eligible.retain(|c| !r.new_freezes.iter().any(|f| f.track_id == c.track_id));
+                match r.verdict {
                     TrackVerdict::Pick(p) => {
                         let min_z = eligible.iter().map(|c| c.camera_mm[2]).fold(f64::INFINITY, f64::min);
                         proptest::prop_assert!((p.camera_point_mm[2] - min_z).abs() < 1e-9,
@@ -356,7 +360,8 @@ mod tests {
                         eligible.retain(|c| c.track_id != p.request.track_id
                             && crate::freeze::distance_mm(&c.base_mm, &at) > h.planner.settings().freeze_radius_mm);
                     }
-                    TrackVerdict::NoCandidate { .. } => proptest::prop_assert!(eligible.is_empty()),
+                    // Three out of reach in one list hold the reachable ones back by a list.
+                    TrackVerdict::NoCandidate { .. } => proptest::prop_assert!(eligible.is_empty() || !r.unreachable.is_empty()),
                     TrackVerdict::Complete { .. } => break,
                     TrackVerdict::Ignored(why) => proptest::prop_assert!(false, "ignored: {:?}", why),
                 }

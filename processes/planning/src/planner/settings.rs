@@ -4,6 +4,7 @@
 use super::PickOrder;
 use crate::freeze::FrozenTarget;
 use crate::pose;
+use crate::reach::ArmReach;
 use nalgebra::Isometry3;
 use pepper_shared_types::RejectReason;
 
@@ -25,6 +26,8 @@ pub struct PlannerSettings {
     /// Targets outside this box (base frame, mm) are unreachable and never requested.
     pub workspace_min_mm: [f64; 3],
     pub workspace_max_mm: [f64; 3],
+    /// The arm's kinematics with hwio's pick waypoints: no pick out of reach is requested.
+    pub reach: ArmReach,
 }
 
 impl PlannerSettings {
@@ -49,6 +52,7 @@ impl PlannerSettings {
             pick_result_timeout_ns: p.pick_result_timeout_ms.saturating_mul(1_000_000),
             workspace_min_mm: cfg.arm.workspace_min_mm,
             workspace_max_mm: cfg.arm.workspace_max_mm,
+            reach: ArmReach::from_config(&cfg.arm).map_err(PlannerError::Config)?,
         })
     }
 
