@@ -9,10 +9,13 @@ with it). Commands:
     corrupt N               the next N state frames carry a bad checksum
     set_joints J1 .. J6
     calls                   the recorded calls: [[name, [args...]], ...]
+    command NAME            fws's record of the SDK's wire call NAME (fws.protocol.commands,
+                            generated from the vendor SDK): {"wire_args": [...], "wire_types": [...]}
 """
 import json
 import sys
 
+from fws.protocol.commands import COMMANDS
 from fws.testing.fake_controller import FakeController
 
 
@@ -40,6 +43,9 @@ def main() -> int:
                 elif cmd == "set_joints":
                     fc.set_joints([float(a) for a in args])
                     out = {"ok": True}
+                elif cmd == "command":
+                    c = COMMANDS[args[0]]
+                    out = {"ok": True, "wire_args": list(c.wire_args), "wire_types": list(c.wire_types)}
                 elif cmd == "calls":
                     out = {"ok": True, "calls": [[n, list(a)] for n, a in fc.calls]}
                 else:

@@ -165,6 +165,11 @@ pub enum RobotMode {
     Manual = 1,
 }
 
+/// The largest MoveL smoothing radius the SDK documents (`blendR` 0-1000 mm).
+pub const MOVEL_BLEND_R_MAX_MM: f64 = 1000.0;
+/// The largest MoveJ smoothing time the SDK documents (`blendT` 0-500 ms).
+pub const MOVEJ_BLEND_T_MAX_MS: f64 = 500.0;
+
 /// Every field of the 33-element MoveL array, in wire order.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct MoveL {
@@ -277,6 +282,9 @@ pub struct MoveJ {
     pub acc: f64,
     pub ovl: f64,
     pub exaxis_pos: [f64; 4],
+    /// Smoothing time into the next queued move, ms: 0-500 (the SDK's `blendT`; a time, not
+    /// a radius). -1 blocks inside the controller until the move ends (never sent, as
+    /// `blendR < 0`). 0 stops at the target.
     pub blend_t: f64,
     pub offset_flag: i32,
     pub offset_pos: [f64; 6],
@@ -532,6 +540,13 @@ impl Fr5 {
                 "blendR < 0 blocks the controller's command channel".into(),
             ));
         }
+        // The SDK's range for the smoothing radius.
+        if !(m.blend_r.is_finite() && m.blend_r <= MOVEL_BLEND_R_MAX_MM) {
+            return Err(Fr5Error::InvalidArgument(format!(
+                "blendR {} outside [0, {MOVEL_BLEND_R_MAX_MM}] mm",
+                m.blend_r
+            )));
+        }
         self.check_motion_allowed()?;
         self.motions_sent += 1;
         // Not idempotent: a lost answer is reported, never re-sent.
@@ -544,6 +559,13 @@ impl Fr5 {
         finite("joint_pos", &m.joint_pos)?;
         finite("desc_pos", &m.desc_pos)?;
         Self::check_speed(m.vel)?;
+        // Never -1 (blocks the one command connection); the SDK's smoothing range otherwise.
+        if !(m.blend_t.is_finite() && (0.0..=MOVEJ_BLEND_T_MAX_MS).contains(&m.blend_t)) {
+            return Err(Fr5Error::InvalidArgument(format!(
+                "blendT {} outside [0, {MOVEJ_BLEND_T_MAX_MS}] ms",
+                m.blend_t
+            )));
+        }
         self.check_motion_allowed()?;
         self.motions_sent += 1;
         let v = self.rpc.call("MoveJ", &m.to_wire(), false)?;

@@ -6,7 +6,7 @@
 //! Without the venv these tests SKIP with a message, unless PEPPER_REQUIRE_FWS=1 (CI), which
 //! turns a missing venv into a failure.
 
-use pepper_hwio::fr5::{Fr5, Fr5Error, IkKind, MoveL};
+use pepper_hwio::fr5::{Fr5, Fr5Error, IkKind, MoveJ, MoveL};
 use pepper_hwio::rpc::RpcError;
 use pepper_hwio::state_stream::StateStream;
 use pepper_hwio::xmlrpc::Value;
@@ -197,6 +197,90 @@ fn movel_goes_out_as_33_elements_and_never_while_faulted() {
     }
     let e = arm.call("MoveL", &[bad], false).unwrap_err();
     assert!(matches!(e, Fr5Error::WrongArity { .. }), "{e}");
+}
+
+/// fws's record of the vendor SDK's wire call `name`: (argument names, argument types).
+fn sdk_wire_call(fake: &mut Fake, name: &str) -> (Vec<String>, Vec<String>) {
+    let v = fake.ctl(&format!("command {name}"));
+    let strings = |k: &str| -> Vec<String> {
+        v[k].as_array()
+            .unwrap_or_else(|| panic!("{name}: no {k}: {v}"))
+            .iter()
+            .map(|s| s.as_str().unwrap_or_default().to_string())
+            .collect()
+    };
+    (strings("wire_args"), strings("wire_types"))
+}
+
+#[test]
+fn movej_and_the_blend_arguments_are_the_ones_the_sdk_sends() {
+    let Some(mut fake) = Fake::start() else { return };
+    // MoveJ: 11 parameters, the smoothing time `blendT` (ms) ninth, each of the SDK's type.
+    let (args, types) = sdk_wire_call(&mut fake, "MoveJ");
+    let j = [10.0, -80.0, 70.0, -90.0, -90.0, 5.0];
+    let mut m = MoveJ::new(j, [100.0, 200.0, 300.0, 90.0, 0.0, 0.0], 30.0);
+    m.blend_t = 120.0;
+    let wire = m.to_wire();
+    assert_eq!(wire.len(), args.len(), "{args:?}");
+    let at = |name: &str| {
+        args.iter()
+            .position(|a| a == name)
+            .unwrap_or_else(|| panic!("{name} not in {args:?}"))
+    };
+    assert_eq!(wire[at("blendT")], Value::Double(120.0));
+    assert_eq!(wire[at("vel")], Value::Double(30.0));
+    assert_eq!(wire[at("joint_pos")], Value::doubles(&j));
+    for (k, (v, t)) in wire.iter().zip(&types).enumerate() {
+        let ok = match t.as_str() {
+            "list" => matches!(v, Value::Array(_)),
+            "int" => matches!(v, Value::Int(_)),
+            "float" => matches!(v, Value::Double(_)),
+            _ => true,
+        };
+        assert!(ok, "MoveJ argument {k} ({}) is {v:?}, the SDK sends {t}", args[k]);
+    }
+    // MoveL: one flat 33-element list, the smoothing radius `blendR` (mm) at 17, its mode at 18.
+    let (args, _) = sdk_wire_call(&mut fake, "MoveL");
+    let flat: Vec<&str> = args[0]
+        .trim_matches(|c| c == '[' || c == ']')
+        .split(',')
+        .map(str::trim)
+        .collect();
+    assert_eq!(flat.len(), 33, "{flat:?}");
+    assert_eq!((flat[17], flat[18]), ("blendR", "blendMode"));
+
+    // A blended MoveL (the retreat's) goes out as 33 elements with blendR in place, and the
+    // controller takes it.
+    let mut arm = fake.driver();
+    assert!(arm.stream().wait_fresh(Duration::from_secs(10)));
+    let tcp = arm.get_actual_tcp_pose(0).unwrap();
+    let mut target = tcp;
+    target[2] -= 20.0;
+    let ik = arm.get_inverse_kin(IkKind::Absolute, &target, -1).unwrap();
+    let mut l = MoveL::new(ik, target, 20.0);
+    l.blend_r = 40.0;
+    arm.move_l(&l).unwrap();
+    let sent = fake.called("MoveL");
+    assert_eq!(sent.len(), 1);
+    let arr = sent[0][0].as_array().unwrap();
+    assert_eq!(arr.len(), 33);
+    assert_eq!(arr[17].as_f64(), Some(40.0));
+    assert_eq!(arr[18].as_i64(), Some(0));
+    // Outside the SDK's ranges (blendR 0-1000 mm, blendT 0-500 ms; -1 would block the
+    // controller's one command connection): refused before the wire.
+    for r in [-1.0, 1000.5, f64::NAN] {
+        l.blend_r = r;
+        let e = arm.move_l(&l).unwrap_err();
+        assert!(matches!(e, Fr5Error::InvalidArgument(_)), "blendR {r}: {e}");
+    }
+    assert_eq!(fake.called("MoveL").len(), 1);
+    for t in [-1.0, 500.5, f64::INFINITY] {
+        m.blend_t = t;
+        let e = arm.move_j(&m).unwrap_err();
+        assert!(matches!(e, Fr5Error::InvalidArgument(_)), "blendT {t}: {e}");
+    }
+    // (This fake does not serve MoveJ: one that went out would have come back UnknownMethod.)
+    assert!(fake.called("MoveJ").is_empty());
 }
 
 #[test]
