@@ -32,6 +32,15 @@ pub struct ArmConfig {
     pub basket_center_mm: [f64; 3],
     /// The unload point is this far above the basket centre (paper: 15 cm).
     pub unload_height_above_basket_mm: f64,
+    /// The release point is chosen on the way home: the point of the disc of this radius around
+    /// the basket's vertical axis (at the unload height) with the shortest path from P to it and
+    /// on to the initial pose; 0 releases above the centre only, mm. Keep it inside the rim.
+    pub unload_radius_mm: f64,
+    /// Corner smoothing: the retreat's MoveL blends into the next joint move within this radius
+    /// of P (MoveL `blendR`), mm; 0 stops at P.
+    pub retreat_blend_mm: f64,
+    /// Open the jaws while moving to P instead of after arriving (P is clear of the plant).
+    pub open_during_approach: bool,
     /// Speed override in percent for normal motion.
     pub speed_percent: f64,
     /// Speed override in percent when returning home after a fault.
@@ -66,6 +75,9 @@ impl Default for ArmConfig {
             // cycle matches the paper's Figure 17 split (see docs/hwio.md).
             basket_center_mm: [-100.0, 280.0, 200.0],
             unload_height_above_basket_mm: 150.0,
+            unload_radius_mm: 100.0,
+            retreat_blend_mm: 40.0,
+            open_during_approach: true,
             speed_percent: 50.0,
             recovery_speed_percent: 15.0,
             // Above the camera's 30 fps, so every frame finds a recent pose.
@@ -128,6 +140,16 @@ impl ArmConfig {
             0.0,
             1000.0,
         );
+        v.range_f64("arm.unload_radius_mm", self.unload_radius_mm, 0.0, 500.0);
+        v.range_f64("arm.retreat_blend_mm", self.retreat_blend_mm, 0.0, 200.0);
+        // The corner is cut this far before P: it must leave most of the straight retreat.
+        let retreat_mm = self.approach_offset_mm.iter().map(|x| x * x).sum::<f64>().sqrt();
+        if self.retreat_blend_mm > 0.5 * retreat_mm {
+            v.fail(
+                "arm.retreat_blend_mm",
+                "must be at most half the retreat (|arm.approach_offset_mm|): the jaws leave the plant straight",
+            );
+        }
         v.range_f64_open_low("arm.speed_percent", self.speed_percent, 0.0, 100.0);
         v.range_f64_open_low(
             "arm.recovery_speed_percent",

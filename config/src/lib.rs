@@ -251,6 +251,17 @@ mod tests {
     }
 
     #[test]
+    fn the_retreat_blend_leaves_the_jaws_a_straight_way_out() {
+        let c = parse("").expect("defaults");
+        assert_eq!(c.arm.retreat_blend_mm, 40.0);
+        // The default retreat is 102 mm long: a blend over half of it is refused.
+        let e = parse("[arm]\nretreat_blend_mm = 60.0\n").expect_err("too long");
+        assert!(e.to_string().contains("arm.retreat_blend_mm"), "{e}");
+        assert!(parse("[arm]\nretreat_blend_mm = -1.0\n").is_err());
+        assert!(parse("[arm]\nretreat_blend_mm = 0.0\nunload_radius_mm = 0.0\n").is_ok());
+    }
+
+    #[test]
     fn bad_namespace_rejected() {
         let e = parse("[ipc]\nnamespace = \"a/b\"\n").expect_err("ns");
         assert!(e.to_string().contains("ipc.namespace"));

@@ -235,12 +235,11 @@ fn a_pick_request_runs_the_whole_cycle_on_the_wire() {
     h.rig.fr5.clear_record();
     let r = h.pick(FRUIT_A);
     assert_outcome(&r, PickOutcome::Success);
-    // Every timed phase of a successful pick took robot time.
-    assert!(
-        r.phase_duration_ns.iter().all(|d| *d > 0),
-        "{:?}",
-        r.phase_duration_ns
-    );
+    // Every phase of a successful pick took robot time, but for the opening (the jaws open on
+    // the way to P).
+    let d = r.phase_duration_ns;
+    assert!([0, 2, 3, 4, 5, 6, 7].iter().all(|&k| d[k] > 0), "{d:?}");
+    assert_eq!(d[1], 0, "{d:?}");
 
     // The controller saw approach (MoveJ to P), advance (MoveL to the junction), retreat
     // (MoveL back to P), unload (MoveJ) and home (MoveJ), in that order.
@@ -266,12 +265,32 @@ fn a_pick_request_runs_the_whole_cycle_on_the_wire() {
         near(&moves[2].1, [150.0, 500.0, 420.0]),
         "retreat to P: {moves:?}"
     );
+    // Released on the way home: 150 mm above the basket, 100 mm off its axis.
+    let u = moves[3].1;
+    let off = ((u[0] + 100.0).powi(2) + (u[1] - 280.0).powi(2)).sqrt();
     assert!(
-        near(&moves[3].1, [-100.0, 280.0, 350.0]),
-        "150 mm above the basket: {moves:?}"
+        (off - 100.0).abs() < 1.0 && (u[2] - 350.0).abs() < 1.0,
+        "{moves:?}"
     );
+    // The retreat is the one blended move (40 mm before P), the advance stops at the junction.
+    let blends: Vec<f64> = h
+        .rig
+        .fr5
+        .motion_commands()
+        .iter()
+        .filter(|c| c.method == "MoveL")
+        .filter_map(|c| {
+            c.params
+                .first()
+                .and_then(|v| v.as_array())
+                .and_then(|a| pepper_hwio::fr5::MoveL::from_wire(a))
+        })
+        .map(|m| m.blend_r)
+        .collect();
+    assert_eq!(blends, [0.0, 40.0]);
     assert!(h.home_distance_mm() < 1.0, "the arm is home");
-    // The board saw the handshake: open at P, close at the junction, release at unload.
+    // The board saw the handshake: open (on the way to P), close at the junction, release at
+    // unload.
     assert_eq!(
         h.board_actuations(),
         [

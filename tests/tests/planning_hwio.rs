@@ -173,8 +173,11 @@ fn planning_and_hwio_pick_every_reachable_fruit_depth_first_on_the_emulators() {
             "target {:?} is {err:.3} mm from the junction {truth:?}",
             a.target_base_mm
         );
-        // The robot time of every phase came back through hwio into the log.
-        assert!(a.phase_ms.iter().all(|p| p.is_some_and(|ms| ms > 0.0)), "{a:?}");
+        // The robot time of every phase came back through hwio into the log: opening is part
+        // of the move to P (the defaults).
+        let ms: Vec<f64> = a.phase_ms.iter().map(|p| p.expect("timed")).collect();
+        assert!([0, 2, 3, 4, 5, 6, 7].iter().all(|&k| ms[k] > 0.0), "{a:?}");
+        assert_eq!(ms[1], 0.0, "{a:?}");
     }
     let physics = rig.physics.lock().expect("physics");
     assert!(

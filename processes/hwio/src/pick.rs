@@ -28,7 +28,9 @@ pub trait ArmPort {
     fn check_ready(&mut self) -> Result<(), Fr5Error>;
     fn inverse_kin(&mut self, pose: &Pose6) -> Result<Joints6, Fr5Error>;
     fn move_j(&mut self, joints: &Joints6, pose: &Pose6) -> Result<(), Fr5Error>;
-    fn move_l(&mut self, joints: &Joints6, pose: &Pose6) -> Result<(), Fr5Error>;
+    /// A straight move; with `blend_mm` > 0 the controller rounds the corner into the next
+    /// queued move within that distance of `pose` instead of stopping there.
+    fn move_l(&mut self, joints: &Joints6, pose: &Pose6, blend_mm: f64) -> Result<(), Fr5Error>;
     fn wait_done(&mut self, timeout: Duration, abort: &AtomicBool) -> Result<MotionEnd, Fr5Error>;
     fn tcp_pose(&mut self) -> Result<Pose6, Fr5Error>;
     fn stop(&mut self) -> Result<(), Fr5Error>;
@@ -58,8 +60,10 @@ impl ArmPort for Fr5 {
         // Full speed within the global override set by `prepare`.
         Fr5::move_j(self, &MoveJ::new(*joints, *pose, 100.0))
     }
-    fn move_l(&mut self, joints: &Joints6, pose: &Pose6) -> Result<(), Fr5Error> {
-        Fr5::move_l(self, &MoveL::new(*joints, *pose, 100.0))
+    fn move_l(&mut self, joints: &Joints6, pose: &Pose6, blend_mm: f64) -> Result<(), Fr5Error> {
+        let mut m = MoveL::new(*joints, *pose, 100.0);
+        m.blend_r = blend_mm.max(0.0);
+        Fr5::move_l(self, &m)
     }
     fn wait_done(&mut self, timeout: Duration, abort: &AtomicBool) -> Result<MotionEnd, Fr5Error> {
         self.wait_motion_done(timeout, abort)
@@ -115,6 +119,8 @@ pub struct PickGeometry {
     pub initial_pose: Pose6,
     pub basket_center_mm: [f64; 3],
     pub unload_height_mm: f64,
+    /// Release anywhere within this of the basket's axis (the point on the way home), mm.
+    pub unload_radius_mm: f64,
     pub workspace_min_mm: [f64; 3],
     pub workspace_max_mm: [f64; 3],
 }
@@ -158,6 +164,7 @@ impl PickGeometry {
             initial_pose: a.initial_pose,
             basket_center_mm: a.basket_center_mm,
             unload_height_mm: a.unload_height_above_basket_mm,
+            unload_radius_mm: a.unload_radius_mm,
             workspace_min_mm: a.workspace_min_mm,
             workspace_max_mm: a.workspace_max_mm,
         }
@@ -193,8 +200,8 @@ impl PickGeometry {
         let o = self.approach_offset_mm;
         let p = t * nalgebra::Point3::new(o[0], o[1], o[2]);
         let approach = [p.x, p.y, p.z, rx, ry, rz];
-        let c = self.basket_center_mm;
-        let unload = [c[0], c[1], c[2] + self.unload_height_mm, rx, ry, rz];
+        let u = self.unload_point(&[p.x, p.y, p.z]);
+        let unload = [u[0], u[1], u[2], rx, ry, rz];
         let plan = PickPlan {
             target_mm,
             approach,
@@ -208,6 +215,28 @@ impl PickGeometry {
         Ok(plan)
     }
 
+    /// The release point on the way home from P: of the centre and 16 points on the rim of the
+    /// release disc (`unload_radius_mm` around the basket axis, `unload_height_mm` above its
+    /// centre), the one with the shortest path P -> it -> the initial pose.
+    pub fn unload_point(&self, approach_mm: &[f64; 3]) -> [f64; 3] {
+        let c = self.basket_center_mm;
+        let centre = [c[0], c[1], c[2] + self.unload_height_mm];
+        let home = [self.initial_pose[0], self.initial_pose[1], self.initial_pose[2]];
+        let d = |a: &[f64; 3], b: &[f64; 3]| {
+            ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
+        };
+        let r = self.unload_radius_mm;
+        let rim = (0..16).filter(|_| r > 0.0).map(|k| {
+            let a = f64::from(k) * std::f64::consts::TAU / 16.0;
+            [centre[0] + r * a.cos(), centre[1] + r * a.sin(), centre[2]]
+        });
+        std::iter::once(centre)
+            .chain(rim)
+            .map(|u| (d(approach_mm, &u) + d(&u, &home), u))
+            .min_by(|a, b| a.0.total_cmp(&b.0))
+            .map_or(centre, |(_, u)| u)
+    }
+
     /// The approach axis (tool +Z) in the base frame.
     pub fn approach_axis(&self) -> Vector3<f64> {
         let [rx, ry, rz] = self.orientation_deg;
@@ -219,6 +248,10 @@ impl PickGeometry {
 #[derive(Debug, Clone)]
 pub struct PickSettings {
     pub open_width_mm: f64,
+    /// Open the jaws while the arm moves to P (`arm.open_during_approach`).
+    pub open_during_approach: bool,
+    /// The retreat blends into the next move within this of P, mm (`arm.retreat_blend_mm`).
+    pub retreat_blend_mm: f64,
     pub speed_percent: f64,
     pub motion_timeout: Duration,
     /// A move ends within this distance of its target, or the pick aborts.
@@ -232,6 +265,8 @@ impl PickSettings {
     pub fn from_config(c: &pepper_config::Config) -> Self {
         Self {
             open_width_mm: c.effector.open_width_mm,
+            open_during_approach: c.arm.open_during_approach,
+            retreat_blend_mm: c.arm.retreat_blend_mm,
             speed_percent: c.arm.speed_percent,
             motion_timeout: Duration::from_millis(c.arm.motion_timeout_ms),
             arrival_tolerance_mm: 3.0,
@@ -414,49 +449,69 @@ impl PickCycle {
             .div_f64(scale.max(1e-3))
             .max(Duration::from_millis(100));
         let tol = self.settings.arrival_tolerance_mm;
-        // A move: send, wait, confirm arrival.
-        let go =
-            |arm: &mut dyn ArmPort, linear: bool, j: &Joints6, p: &Pose6, which: &str| -> Result<(), Stop> {
-                if abort.load(std::sync::atomic::Ordering::SeqCst) {
-                    return Err(Stop::Aborted("safety stop".into()));
-                }
-                let sent = if linear {
-                    arm.move_l(j, p)
-                } else {
-                    arm.move_j(j, p)
-                };
-                sent.map_err(|e| Stop::Aborted(format!("{which}: {e}")))?;
-                match arm.wait_done(timeout, abort) {
-                    Ok(MotionEnd::Done) => {}
-                    Ok(MotionEnd::Aborted) => return Err(Stop::Aborted("safety stop".into())),
-                    Err(e) => return Err(Stop::Aborted(format!("{which}: {e}"))),
-                }
-                let at = arm
-                    .tcp_pose()
-                    .map_err(|e| Stop::Aborted(format!("{which}: {e}")))?;
-                let off = dist(&at, p);
-                if off > tol {
-                    return Err(Stop::Aborted(format!(
-                        "{which}: stopped {off:.1} mm from the target"
-                    )));
-                }
-                Ok(())
+        // A move is sent, then waited for and its arrival confirmed; between the two the jaws may
+        // open, or a blended next move be queued.
+        let send = |arm: &mut dyn ArmPort,
+                    linear: bool,
+                    j: &Joints6,
+                    p: &Pose6,
+                    blend_mm: f64,
+                    which: &str|
+         -> Result<(), Stop> {
+            if abort.load(std::sync::atomic::Ordering::SeqCst) {
+                return Err(Stop::Aborted("safety stop".into()));
+            }
+            let sent = if linear {
+                arm.move_l(j, p, blend_mm)
+            } else {
+                arm.move_j(j, p)
             };
+            sent.map_err(|e| Stop::Aborted(format!("{which}: {e}")))
+        };
+        let arrive = |arm: &mut dyn ArmPort, p: &Pose6, which: &str| -> Result<(), Stop> {
+            match arm.wait_done(timeout, abort) {
+                Ok(MotionEnd::Done) => {}
+                Ok(MotionEnd::Aborted) => return Err(Stop::Aborted("safety stop".into())),
+                Err(e) => return Err(Stop::Aborted(format!("{which}: {e}"))),
+            }
+            let at = arm
+                .tcp_pose()
+                .map_err(|e| Stop::Aborted(format!("{which}: {e}")))?;
+            let off = dist(&at, p);
+            if off > tol {
+                return Err(Stop::Aborted(format!(
+                    "{which}: stopped {off:.1} mm from the target"
+                )));
+            }
+            Ok(())
+        };
+        let go = |arm: &mut dyn ArmPort, linear: bool, j: &Joints6, p: &Pose6, which: &str| {
+            send(arm, linear, j, p, 0.0, which)?;
+            arrive(arm, p, which)
+        };
         let eff = |e: EffectorError| match e {
             EffectorError::Aborted { .. } => Stop::Aborted("safety stop".into()),
             other => Stop::Aborted(format!("end-effector: {other}")),
         };
 
-        timed(rep, PickPhase::MoveToApproach, &mut || {
-            go(arm, false, &sol[0], &plan.approach, "to P")
-        })?;
-        // "Arm in position": open.
-        timed(rep, PickPhase::Opening, &mut || {
-            gripper
-                .open(self.settings.open_width_mm, abort)
-                .map(|_| ())
-                .map_err(eff)
-        })?;
+        let open_width_mm = self.settings.open_width_mm;
+        if self.settings.open_during_approach {
+            // The jaws open while the arm moves: P is clear of the plant, and nothing before the
+            // advance needs them closed. The move counts as done once both are.
+            timed(rep, PickPhase::MoveToApproach, &mut || {
+                send(arm, false, &sol[0], &plan.approach, 0.0, "to P")?;
+                gripper.open(open_width_mm, abort).map(|_| ()).map_err(eff)?;
+                arrive(arm, &plan.approach, "to P")
+            })?;
+        } else {
+            timed(rep, PickPhase::MoveToApproach, &mut || {
+                go(arm, false, &sol[0], &plan.approach, "to P")
+            })?;
+            // "Arm in position": open.
+            timed(rep, PickPhase::Opening, &mut || {
+                gripper.open(open_width_mm, abort).map(|_| ()).map_err(eff)
+            })?;
+        }
         timed(rep, PickPhase::Advance, &mut || {
             go(arm, true, &sol[1], &plan.grip, "advance")
         })?;
@@ -466,20 +521,58 @@ impl PickCycle {
             gripped = gripper.close(abort).map_err(eff)?.gripped;
             Ok(())
         })?;
-        timed(rep, PickPhase::Retreat, &mut || {
-            go(arm, true, &sol[0], &plan.approach, "retreat")
-        })?;
-        if gripped {
-            timed(rep, PickPhase::MoveToUnload, &mut || {
-                go(arm, false, &sol[2], &plan.unload, "to unload")
+        // After the retreat: to the basket with a fruit, else straight home.
+        let (next_phase, next_j, next_p, next_which) = if gripped {
+            (PickPhase::MoveToUnload, &sol[2], &plan.unload, "to unload")
+        } else {
+            (PickPhase::ReturnHome, &sol[3], &plan.home, "home")
+        };
+        let blend_mm = self.settings.retreat_blend_mm;
+        if blend_mm > 0.0 {
+            // The retreat rounds the corner at P into the joint move after it: both are queued
+            // at once, and only the last is waited for. The retreat ends (for the phase times,
+            // the arm state and the journal) where the jaws have left the plant: as far from the
+            // junction as the handover point, `blend_mm` before P, read off the controller.
+            let out_mm = dist(&plan.approach, &plan.grip) - blend_mm - tol;
+            timed(rep, PickPhase::Retreat, &mut || {
+                send(arm, true, &sol[0], &plan.approach, blend_mm, "retreat")?;
+                send(arm, false, next_j, next_p, 0.0, next_which)?;
+                let end = Instant::now() + timeout;
+                loop {
+                    if abort.load(std::sync::atomic::Ordering::SeqCst) {
+                        return Err(Stop::Aborted("safety stop".into()));
+                    }
+                    let at = arm
+                        .tcp_pose()
+                        .map_err(|e| Stop::Aborted(format!("retreat: {e}")))?;
+                    if dist(&at, &plan.grip) >= out_mm {
+                        return Ok(());
+                    }
+                    if Instant::now() >= end {
+                        return Err(Stop::Aborted(
+                            "retreat: the jaws did not leave the plant in time".into(),
+                        ));
+                    }
+                    std::thread::sleep(Duration::from_millis(5));
+                }
             })?;
+            timed(rep, next_phase, &mut || arrive(arm, next_p, next_which))?;
+        } else {
+            timed(rep, PickPhase::Retreat, &mut || {
+                go(arm, true, &sol[0], &plan.approach, "retreat")
+            })?;
+            timed(rep, next_phase, &mut || {
+                go(arm, false, next_j, next_p, next_which)
+            })?;
+        }
+        if gripped {
             timed(rep, PickPhase::Release, &mut || {
                 gripper.release(abort).map(|_| ()).map_err(eff)
             })?;
+            timed(rep, PickPhase::ReturnHome, &mut || {
+                go(arm, false, &sol[3], &plan.home, "home")
+            })?;
         }
-        timed(rep, PickPhase::ReturnHome, &mut || {
-            go(arm, false, &sol[3], &plan.home, "home")
-        })?;
         on_phase(PickPhase::Idle);
         Ok(gripped)
     }
@@ -523,8 +616,27 @@ mod tests {
         );
         assert!((p[2] - 420.0).abs() < 1e-9, "20 mm toward tool -Y (up): {p:?}");
         assert_eq!(&plan.grip[..3], &[150.0, 600.0, 400.0]);
-        assert_eq!(&plan.unload[..3], &[-100.0, 280.0, 350.0]);
+        // The release point: on the disc above the basket, the one on the way home.
+        let u = plan.unload;
+        let off = ((u[0] + 100.0).powi(2) + (u[1] - 280.0).powi(2)).sqrt();
+        assert!((off - 100.0).abs() < 1e-9 && (u[2] - 350.0).abs() < 1e-9, "{u:?}");
+        let d = |a: &[f64], b: &[f64]| {
+            ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
+        };
+        let via = |x: &[f64]| d(&p, x) + d(x, &g.initial_pose);
+        assert!(
+            via(&u) < via(&[-100.0, 280.0, 350.0]) - 50.0,
+            "shorter than via the centre: {u:?}"
+        );
+        assert_eq!(&u[3..], &plan.grip[3..]);
         assert_eq!(plan.home, g.initial_pose);
+        // Radius 0: above the centre, as the paper.
+        let centre_only = PickGeometry {
+            unload_radius_mm: 0.0,
+            ..g
+        };
+        let plan = centre_only.plan([150.0, 600.0, 400.0]).unwrap();
+        assert_eq!(&plan.unload[..3], &[-100.0, 280.0, 350.0]);
     }
 
     #[test]
@@ -575,7 +687,7 @@ mod tests {
             self.moves += 1;
             Ok(())
         }
-        fn move_l(&mut self, _: &Joints6, _: &Pose6) -> Result<(), Fr5Error> {
+        fn move_l(&mut self, _: &Joints6, _: &Pose6, _: f64) -> Result<(), Fr5Error> {
             self.moves += 1;
             Ok(())
         }
@@ -604,6 +716,138 @@ mod tests {
         fn stop(&mut self) -> Result<f64, EffectorError> {
             Ok(0.0)
         }
+    }
+
+    /// An arm and jaws that log what they are asked, in order; the arm arrives where it was sent.
+    #[derive(Default)]
+    struct Scripted {
+        log: std::rc::Rc<std::cell::RefCell<Vec<String>>>,
+        at: Pose6,
+    }
+
+    struct ScriptedJaws(std::rc::Rc<std::cell::RefCell<Vec<String>>>);
+
+    impl ArmPort for Scripted {
+        fn prepare(&mut self, _: f64) -> Result<(), Fr5Error> {
+            Ok(())
+        }
+        fn check_ready(&mut self) -> Result<(), Fr5Error> {
+            Ok(())
+        }
+        fn inverse_kin(&mut self, _: &Pose6) -> Result<Joints6, Fr5Error> {
+            Ok([0.0; 6])
+        }
+        fn move_j(&mut self, _: &Joints6, p: &Pose6) -> Result<(), Fr5Error> {
+            self.at = *p;
+            self.log.borrow_mut().push("MoveJ".into());
+            Ok(())
+        }
+        fn move_l(&mut self, _: &Joints6, p: &Pose6, blend_mm: f64) -> Result<(), Fr5Error> {
+            self.at = *p;
+            self.log.borrow_mut().push(format!("MoveL blend {blend_mm}"));
+            Ok(())
+        }
+        fn wait_done(&mut self, _: Duration, _: &AtomicBool) -> Result<MotionEnd, Fr5Error> {
+            self.log.borrow_mut().push("wait".into());
+            Ok(MotionEnd::Done)
+        }
+        fn tcp_pose(&mut self) -> Result<Pose6, Fr5Error> {
+            Ok(self.at)
+        }
+        fn stop(&mut self) -> Result<(), Fr5Error> {
+            Ok(())
+        }
+    }
+
+    impl GripperPort for ScriptedJaws {
+        fn open(&mut self, _: f64, _: &AtomicBool) -> Result<f64, EffectorError> {
+            self.0.borrow_mut().push("open".into());
+            Ok(25.0)
+        }
+        fn close(&mut self, _: &AtomicBool) -> Result<CloseReport, EffectorError> {
+            self.0.borrow_mut().push("close".into());
+            Ok(CloseReport {
+                width_mm: 8.0,
+                gripped: true,
+            })
+        }
+        fn release(&mut self, _: &AtomicBool) -> Result<f64, EffectorError> {
+            self.0.borrow_mut().push("release".into());
+            Ok(25.0)
+        }
+        fn stop(&mut self) -> Result<f64, EffectorError> {
+            Ok(0.0)
+        }
+    }
+
+    fn scripted_cycle(settings: PickSettings) -> (Vec<String>, PickReport) {
+        let cycle = PickCycle::new(geometry(), settings);
+        let mut arm = Scripted::default();
+        let mut jaws = ScriptedJaws(arm.log.clone());
+        let abort = AtomicBool::new(false);
+        let r = cycle.run(&mut arm, &mut jaws, [150.0, 600.0, 400.0], &abort, &mut |_| {});
+        assert_eq!(r.outcome, PickOutcome::Success, "{}", r.reason);
+        let log = arm.log.borrow().clone();
+        (log, r)
+    }
+
+    #[test]
+    fn the_jaws_open_on_the_way_to_p_and_the_retreat_blends_into_the_move_to_the_basket() {
+        let settings = PickSettings::from_config(&pepper_config::Config::default());
+        assert!(settings.open_during_approach && settings.retreat_blend_mm > 0.0);
+        let (log, r) = scripted_cycle(settings.clone());
+        let expect = [
+            "MoveJ",
+            "open",
+            "wait", // to P, opening meanwhile
+            "MoveL blend 0",
+            "wait",
+            "close", // advance, cut and grip
+            "MoveL blend 40",
+            "MoveJ",
+            "wait", // retreat rounded into the move to the basket
+            "release",
+            "MoveJ",
+            "wait", // home
+        ];
+        assert_eq!(log, expect);
+        use PickPhase::*;
+        assert_eq!(
+            r.phases,
+            [
+                MoveToApproach,
+                Advance,
+                CutAndGrip,
+                Retreat,
+                MoveToUnload,
+                Release,
+                ReturnHome
+            ]
+        );
+        // The paper's cycle: every move stops, the jaws open at P.
+        let paper = PickSettings {
+            open_during_approach: false,
+            retreat_blend_mm: 0.0,
+            ..settings
+        };
+        let (log, r) = scripted_cycle(paper);
+        let expect = [
+            "MoveJ",
+            "wait",
+            "open",
+            "MoveL blend 0",
+            "wait",
+            "close",
+            "MoveL blend 0",
+            "wait",
+            "MoveJ",
+            "wait",
+            "release",
+            "MoveJ",
+            "wait",
+        ];
+        assert_eq!(log, expect);
+        assert!(r.phases.contains(&PickPhase::Opening) && r.phases.contains(&PickPhase::MoveToUnload));
     }
 
     #[test]

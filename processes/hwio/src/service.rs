@@ -402,9 +402,9 @@ impl ArmPort for Observed<'_> {
         let r = ArmPort::move_j(self.arm, joints, pose);
         self.note(r)
     }
-    fn move_l(&mut self, joints: &Joints6, pose: &Pose6) -> Result<(), Fr5Error> {
+    fn move_l(&mut self, joints: &Joints6, pose: &Pose6, blend_mm: f64) -> Result<(), Fr5Error> {
         self.status.moving.store(true, Ordering::SeqCst);
-        let r = ArmPort::move_l(self.arm, joints, pose);
+        let r = ArmPort::move_l(self.arm, joints, pose, blend_mm);
         self.note(r)
     }
     fn wait_done(&mut self, timeout: Duration, abort: &AtomicBool) -> Result<MotionEnd, Fr5Error> {

@@ -19,11 +19,11 @@ fn a_whole_pick_puts_the_fruit_in_the_basket() {
     let (rep, phases) = r.pick(FRUIT_A);
     assert_eq!(rep.outcome, PickOutcome::Success, "{}", rep.reason);
     use PickPhase::*;
+    // The jaws open on the way to P (arm.open_during_approach): no Opening phase of its own.
     assert_eq!(
         phases,
         vec![
             MoveToApproach,
-            Opening,
             Advance,
             CutAndGrip,
             Retreat,
