@@ -158,6 +158,9 @@ struct EvalHarvestArgs {
     /// Baseline only (no ablations).
     #[arg(long)]
     no_ablations: bool,
+    /// Only these variants, comma-separated (e.g. baseline,paper_cycle), on the same seeds.
+    #[arg(long, value_delimiter = ',')]
+    variants: Vec<String>,
     /// The CI-sized run: one one-plant field, baseline only, time scale 10.
     #[arg(long)]
     quick: bool,
@@ -214,6 +217,7 @@ fn main() -> ExitCode {
                 plants: if a.quick { 1 } else { a.plants.max(1) },
                 time_scale: if a.quick { 10.0 } else { a.time_scale },
                 ablations: !(a.quick || a.no_ablations),
+                only: a.variants,
                 trial_timeout: Duration::from_secs(a.trial_timeout_s.max(10)),
             };
             tool(pepper_supervisor::eval_harvest::run_eval_harvest(&opts).map(|_| ()))

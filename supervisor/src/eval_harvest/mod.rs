@@ -71,6 +71,15 @@ pub fn variants(ablations: bool) -> Vec<Variant> {
             ],
         });
         v.push(Variant {
+            name: "paper_cycle",
+            what: "the paper's cycle: every leg stops, jaws open at P, release above the basket centre",
+            overrides: vec![
+                ("arm", "open_during_approach", false.into()),
+                ("arm", "retreat_blend_mm", 0.0.into()),
+                ("arm", "unload_radius_mm", 0.0.into()),
+            ],
+        });
+        v.push(Variant {
             name: "detection_order",
             what: "picking order by detection, not depth (planning.order)",
             overrides: vec![("planning", "order", "detection_order".into())],
@@ -88,6 +97,8 @@ pub struct EvalHarvestOptions {
     pub plants: u32,
     pub time_scale: f64,
     pub ablations: bool,
+    /// Only these variants (by name), when given.
+    pub only: Vec<String>,
     /// A trial that has not finished its field by then is stopped and reported as such.
     pub trial_timeout: Duration,
 }

@@ -238,7 +238,18 @@ pub fn run_eval_harvest(opts: &EvalHarvestOptions) -> anyhow::Result<Vec<Trial>>
     // Fail on a bad base config before the first trial starts anything.
     pepper_config::load(&opts.base_config).map_err(|e| anyhow!("{}: {e}", opts.base_config.display()))?;
     std::fs::create_dir_all(&opts.out).with_context(|| format!("creating {}", opts.out.display()))?;
-    let variants = variants(opts.ablations);
+    let mut variants = variants(opts.ablations || !opts.only.is_empty());
+    if !opts.only.is_empty() {
+        if let Some(bad) = opts
+            .only
+            .iter()
+            .find(|n| !variants.iter().any(|v| v.name == n.as_str()))
+        {
+            let known: Vec<&str> = variants.iter().map(|v| v.name).collect();
+            return Err(anyhow!("--variants: unknown variant {bad:?} (known: {known:?})"));
+        }
+        variants.retain(|v| opts.only.iter().any(|n| n == v.name));
+    }
     let total = variants.len() * opts.seeds.len();
     let started = Instant::now();
     let mut trials = Vec::new();
