@@ -1,6 +1,7 @@
-//! The operator page end to end: `pepper run` (capture + probe) serves the page, the live JPEG
-//! follows the shared-memory frames, and the actions are refused without the token and
-//! accepted with it (the stop published as a safety command).
+//! The operator page end to end: `pepper run` (capture + probe + the page's own stage) serves
+//! the page, the live JPEG follows the shared-memory frames, and the actions are refused
+//! without the token and accepted with it: the supervisor answers the page's request and
+//! publishes the stop as a safety command.
 
 use pepper_test_fixture::*;
 use std::io::{Read, Write};
@@ -14,7 +15,7 @@ fn config(ns: &str) -> String {
         + &format!(
             r#"
 [supervisor]
-stages = ["capture", "probe"]
+stages = ["capture", "probe", "operator"]
 heartbeat_deadline_ms = 3000
 [operator]
 address = "127.0.0.1:0"
@@ -30,7 +31,8 @@ fn start(test: &str, toml: &str) -> (Spawned, String) {
     let mut run = Spawned::pepper_run(&write_config(test, toml));
     let line = run.wait_for_text("the page address", "operator page on http://");
     let addr = text_between(&line, "http://", '/').expect("address").to_string();
-    run.wait_for_text("all healthy", "stages healthy");
+    // The page is no pipeline stage: the healthy line may come before its address.
+    run.seen_or_wait_for("all healthy", "stages healthy");
     (run, addr)
 }
 
@@ -136,7 +138,14 @@ fn page_serves_live_images_and_guards_the_actions() {
         .iter()
         .filter_map(|s| s["stage"].as_str())
         .collect();
-    assert_eq!(stages, vec!["capture", "probe"]);
+    assert_eq!(stages, vec!["capture", "probe", "operator"]);
+    // The depth image's colour scale, in mm, and the stages' recent history for the sparklines.
+    let range = state["depth_range_mm"].as_array().cloned().unwrap_or_default();
+    assert_eq!(range.len(), 2, "depth range in the state: {state}");
+    wait_until("a history of capture's rate", 500, || {
+        let h = request(&addr, "GET", "/api/history", None).json();
+        h["capture"]["rate_hz"].as_array().is_some_and(|a| a.len() >= 2)
+    });
 
     // Actions: refused without or with a wrong token, nothing published.
     assert_eq!(request(&addr, "POST", "/api/action/stop", None).status, 401);
@@ -152,7 +161,7 @@ fn page_serves_live_images_and_guards_the_actions() {
     let r = request(&addr, "POST", "/api/action/stop", Some(TOKEN));
     assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
     assert_eq!(r.json()["mode"], "stopped");
-    run.wait_for_text("the stop published", "operator page: SafeStop");
+    run.wait_for_text("the stop published", "operator: SafeStop");
     wait_until("the state to show the stop", 200, || {
         let state = request(&addr, "GET", "/api/state", None).json();
         let cmds = state["operator"]["safety_commands"]

@@ -18,17 +18,21 @@ pub enum FreezeReason {
     RetriesExhausted,
     /// A new track appeared within the freeze radius of a frozen target.
     Inherited,
+    /// Nobody knows how its pick ended (outcome `unknown`): the fruit may be gone, so the
+    /// spot is not tried again.
+    PossiblyPicked,
     /// Its pick is out of the arm's reach (`crate::reach`): never requested; the harvest log
     /// keeps the freeze, so it is logged once and stays frozen across restarts.
     Unreachable,
 }
 
 impl FreezeReason {
-    pub const ALL: [FreezeReason; 5] = [
+    pub const ALL: [FreezeReason; 6] = [
         FreezeReason::Picked,
         FreezeReason::Failed,
         FreezeReason::RetriesExhausted,
         FreezeReason::Inherited,
+        FreezeReason::PossiblyPicked,
         FreezeReason::Unreachable,
     ];
 
@@ -39,6 +43,7 @@ impl FreezeReason {
             FreezeReason::Failed => "failed",
             FreezeReason::RetriesExhausted => "retries_exhausted",
             FreezeReason::Inherited => "inherited",
+            FreezeReason::PossiblyPicked => "possibly_picked",
             FreezeReason::Unreachable => "unreachable",
         }
     }

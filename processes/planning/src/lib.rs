@@ -13,6 +13,7 @@ pub mod planner;
 pub mod pose;
 pub mod reach;
 pub mod session;
+pub mod settle;
 
 #[cfg(test)]
 pub(crate) mod testkit;
