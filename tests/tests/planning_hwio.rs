@@ -46,11 +46,13 @@ impl Setup {
         let device = dir.join("effector");
         let time_scale = 8.0;
 
-        // Three junctions in front of the camera at different depths (camera Z 310, 360, 420 mm).
+        // Three junctions in front of the camera at different depths (camera Z 310, 360, 420 mm),
+        // and a fourth inside the workspace box but beyond the arm's reach.
         let junctions = vec![
             junction(1, [150.0, 700.0, 420.0]),
             junction(2, [300.0, 650.0, 330.0]),
             junction(3, [220.0, 760.0, 380.0]),
+            junction(4, [650.0, 720.0, 860.0]),
         ];
         // No pushes or damage (the setup's default): every well-aimed close harvests, so the
         // outcome is deterministic.
@@ -125,7 +127,7 @@ impl Setup {
 }
 
 #[test]
-fn planning_and_hwio_pick_every_fruit_depth_first_on_the_emulators() {
+fn planning_and_hwio_pick_every_reachable_fruit_depth_first_on_the_emulators() {
     let setup = Setup::start("planhwio");
     let (rig, junctions, db) = (&setup.rig, &setup.junctions, &setup.db);
     let mut hwio = setup.spawn("pepper-hwio", "ready for picks");
@@ -151,8 +153,15 @@ fn planning_and_hwio_pick_every_fruit_depth_first_on_the_emulators() {
     assert_eq!(
         picked,
         vec![2, 1, 3],
-        "camera depth 310, 360, 420 mm: nearest first, each once"
+        "camera depth 310, 360, 420 mm: nearest first, each once; the one out of reach never"
     );
+    let frozen = log.frozen(run.run_id).expect("frozen");
+    let out_of_reach: Vec<u64> = frozen
+        .iter()
+        .filter(|f| f.reason == "unreachable")
+        .map(|f| f.track_id & 0xffff_ffff)
+        .collect();
+    assert_eq!(out_of_reach, vec![4], "logged once as unreachable: {frozen:?}");
     for a in &attempts {
         assert_eq!(a.outcome.as_deref(), Some("success"), "{a:?}");
         let truth = junctions[(a.track_id & 0xffff_ffff) as usize - 1].position_base_mm;
@@ -165,13 +174,20 @@ fn planning_and_hwio_pick_every_fruit_depth_first_on_the_emulators() {
             "target {:?} is {err:.3} mm from the junction {truth:?}",
             a.target_base_mm
         );
-        // The robot time of every phase came back through hwio into the log.
-        assert!(a.phase_ms.iter().all(|p| p.is_some_and(|ms| ms > 0.0)), "{a:?}");
+        // The robot time of every phase came back through hwio into the log: opening is part
+        // of the move to P (the defaults).
+        let ms: Vec<f64> = a.phase_ms.iter().map(|p| p.expect("timed")).collect();
+        assert!([0, 2, 3, 4, 5, 6, 7].iter().all(|&k| ms[k] > 0.0), "{a:?}");
+        assert_eq!(ms[1], 0.0, "{a:?}");
     }
     let physics = rig.physics.lock().expect("physics");
     assert!(
-        physics.field().junctions().iter().all(|j| j.harvested),
-        "every fruit in the basket"
+        physics
+            .field()
+            .junctions()
+            .iter()
+            .all(|j| j.harvested == (j.fruit_id != 4)),
+        "every reachable fruit in the basket, the other on the plant"
     );
     drop(physics);
 
@@ -273,7 +289,7 @@ fn a_planning_killed_before_it_commits_finds_the_success_in_hwios_journal() {
     }
     let mut planning = setup.spawn("pepper-planning", "resumed run 1");
     planning.wait_for("the settled pick", GENEROUS, |l| {
-        l.contains(&format!("pick {id:#x} ")) && l.contains("success (in the basket)")
+        l.contains(&format!("pick {} ", PickId(id))) && l.contains("success (in the basket)")
     });
     assert!(wait_complete(&setup.db), "the run did not complete");
     let attempts = assert_count_matches_the_field(&setup);
@@ -283,8 +299,13 @@ fn a_planning_killed_before_it_commits_finds_the_success_in_hwios_journal() {
         "no second attempt at the fruit in the jaws: {attempts:?}"
     );
     let settled = attempts.iter().find(|a| a.request_id == id).expect("attempt");
+    // Every phase took robot time but the opening (the jaws open on the way to P).
     assert!(
-        settled.phase_ms.iter().all(|p| p.is_some_and(|ms| ms > 0.0)),
+        settled
+            .phase_ms
+            .iter()
+            .enumerate()
+            .all(|(k, p)| p.is_some_and(|ms| (k == 1) == (ms == 0.0))),
         "the phase times came from the journal: {settled:?}"
     );
     assert!(planning.stop_with(Signal::SIGTERM).success());
@@ -313,13 +334,13 @@ fn a_sigkilled_hwio_with_a_fruit_in_the_jaws_is_finished_by_the_next_hwio() {
     );
     // The client sees the dead server by itself and waits on the journal: no "aborted".
     planning.wait_for("the wait on the journal", GENEROUS, |l| {
-        l.contains(&format!("pick {id:#x}")) && l.contains("read from hwio's pick journal")
+        l.contains(&format!("pick {}:", PickId(id))) && l.contains("read from hwio's pick journal")
     });
     let mut hwio = Spawned::stage("pepper-hwio", &setup.config);
     hwio.wait_for_text("the take-over", "on start:");
     hwio.wait_for_text("the deposit", "a fruit is in the jaws: depositing it");
     planning.wait_for("the settled pick", GENEROUS, |l| {
-        l.contains(&format!("pick {id:#x} ")) && l.contains("success (in the basket (recovered after")
+        l.contains(&format!("pick {} ", PickId(id))) && l.contains("success (in the basket (recovered after")
     });
     assert!(wait_complete(&setup.db), "the run did not complete");
     let attempts = assert_count_matches_the_field(&setup);

@@ -121,7 +121,7 @@ fn go(
     }
     let joints = arm.inverse_kin(pose).map_err(|e| format!("{which}: IK: {e}"))?;
     let sent = if linear {
-        arm.move_l(&joints, pose)
+        arm.move_l(&joints, pose, 0.0)
     } else {
         arm.move_j(&joints, pose)
     };
@@ -264,7 +264,7 @@ mod tests {
             self.at = *p;
             Ok(())
         }
-        fn move_l(&mut self, _: &Joints6, p: &Pose6) -> Result<(), Fr5Error> {
+        fn move_l(&mut self, _: &Joints6, p: &Pose6, _: f64) -> Result<(), Fr5Error> {
             self.moves.push((true, *p));
             self.at = *p;
             Ok(())
@@ -393,7 +393,11 @@ mod tests {
             kinds,
             vec![
                 (true, [plan.approach[0], plan.approach[1], plan.approach[2]]),
-                (false, [plan.unload[0], plan.unload[1], plan.unload[2]]),
+                // Above the basket centre: the cycle's release point depends on P (issue 16).
+                (
+                    false,
+                    [g.unload_pose()[0], g.unload_pose()[1], g.unload_pose()[2]]
+                ),
                 (false, [plan.home[0], plan.home[1], plan.home[2]]),
             ],
             "linear back to P, then the unload point, then home"

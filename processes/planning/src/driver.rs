@@ -11,7 +11,7 @@
 //! link; `main.rs` implements it over `RequestClient<PickRequest, PickResult>`.
 
 use crate::harvest_log::{AttemptRecord, RunInfo, RunMode};
-use crate::planner::{PlannerError, PlannerState, Settlement};
+use crate::planner::{PlannerError, PlannerState, Settlement, UnreachableTarget};
 use crate::session::{PlanningSession, SessionError, SessionStep};
 use crate::settle::{verdict, Verdict};
 use bytemuck::Zeroable;
@@ -67,6 +67,8 @@ pub enum DriverEvent {
     Sent(PickRequest),
     /// A pick ended and its outcome (and freeze) is committed to the harvest log.
     Settled(Settlement),
+    /// A target out of the arm's reach: frozen in the harvest log, never requested.
+    Unreachable(UnreachableTarget),
     /// No hwio pick server is attached: nothing is picked until one is.
     ServerMissing {
         since_ns: u64,
@@ -292,6 +294,9 @@ impl<P> PlanningDriver<P> {
             Ok(s) => s,
             Err(e) => return self.input_error(e),
         };
+        for u in self.session.take_unreachable() {
+            self.events.push(DriverEvent::Unreachable(u));
+        }
         match step {
             SessionStep::Wait(_) => Ok(()),
             SessionStep::Completed => {
@@ -930,11 +935,12 @@ mod tests {
             what: "pick result",
             reason: RejectReason::UnknownEnumValue
         }));
+        // A send that fails ends the attempt as refused, and nothing is in flight. (Failing
+        // from before the settlement: the next pick may go out in the same frame.)
+        rig.link.fail_send = true;
         rig.frames_until_settled(&FRUITS, 10);
         assert_eq!(rig.outcomes()[0].1, "failed");
         assert_eq!(rig.outcomes()[0].2, "missed the peduncle");
-        // A send that fails ends the attempt as refused, and nothing is in flight.
-        rig.link.fail_send = true;
         let mut refused = false;
         for _ in 0..60 {
             rig.frame(&FRUITS);

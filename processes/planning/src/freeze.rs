@@ -21,15 +21,19 @@ pub enum FreezeReason {
     /// Nobody knows how its pick ended (outcome `unknown`): the fruit may be gone, so the
     /// spot is not tried again.
     PossiblyPicked,
+    /// Its pick is out of the arm's reach (`crate::reach`): never requested; the harvest log
+    /// keeps the freeze, so it is logged once and stays frozen across restarts.
+    Unreachable,
 }
 
 impl FreezeReason {
-    pub const ALL: [FreezeReason; 5] = [
+    pub const ALL: [FreezeReason; 6] = [
         FreezeReason::Picked,
         FreezeReason::Failed,
         FreezeReason::RetriesExhausted,
         FreezeReason::Inherited,
         FreezeReason::PossiblyPicked,
+        FreezeReason::Unreachable,
     ];
 
     /// The name stored in the harvest log.
@@ -40,6 +44,7 @@ impl FreezeReason {
             FreezeReason::RetriesExhausted => "retries_exhausted",
             FreezeReason::Inherited => "inherited",
             FreezeReason::PossiblyPicked => "possibly_picked",
+            FreezeReason::Unreachable => "unreachable",
         }
     }
 

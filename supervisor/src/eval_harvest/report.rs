@@ -80,9 +80,9 @@ pub(super) fn write_report(
          (target within 40 mm of its junction) or it was picked; *harvesting success* = picked / \
          detected; *plant damage* = damaging successful picks / successful picks (the harvest \
          physics' damage events, from contact geometry: docs/sim.md \"Contact physics\"); *picked* = \
-         released into the basket (a cut fruit that fell is lost, not picked). *Out of reach*: detected fruit whose every pick hwio refused before \
-         moving (outside the arm's reach or the configured workspace); they count against success, \
-         as in the paper.\n\n",
+         released into the basket (a cut fruit that fell is lost, not picked). *Out of reach*: detected fruit that planning found out of the arm's \
+         reach (frozen, never requested) or whose every pick hwio refused before moving; they count \
+         against success, as in the paper.\n\n",
     );
     let mut bars: Vec<(String, [Option<f64>; 4])> = Vec::new();
     for v in variants {
@@ -185,6 +185,12 @@ pub(super) fn write_report(
                 })
             })
             .collect();
+        md.push_str(&format!(
+            "Picks hwio refused before any motion: {}; targets planning froze as out of the arm's reach \
+             (never requested): {}.\n\n",
+            ts.iter().map(|t| t.refused).sum::<usize>(),
+            ts.iter().map(|t| t.unreachable).sum::<usize>()
+        ));
         let cs = cycle_stats(&cycles);
         md.push_str(&format!(
             "Time per successful fruit, robot time, {} picks (p50 / p95, s; paper in brackets). \
@@ -269,7 +275,7 @@ pub(super) fn write_report(
                 "what": v.what,
                 "trials": ts.iter().map(|t| json!({
                     "seed": t.seed, "completed": t.completed, "wall_s": t.wall_s,
-                    "fruit": t.fruits.len(), "attempts": t.attempts,
+                    "fruit": t.fruits.len(), "attempts": t.attempts, "refused": t.refused, "unreachable": t.unreachable,
                     "picked": t.fruits.iter().filter(|f| f.picked).count(),
                     "picked_fruit_ids": t.fruits.iter().filter(|f| f.picked).map(|f| f.fruit_id).collect::<Vec<_>>(),
                     "harvested_in_field": t.harvested_in_field,

@@ -26,6 +26,10 @@ pub struct Trial {
     pub fruits: Vec<FruitResult>,
     pub cycles: Vec<CycleTimes>,
     pub attempts: usize,
+    /// Picks hwio refused before any motion.
+    pub refused: usize,
+    /// Targets planning froze as out of the arm's reach (never requested).
+    pub unreachable: usize,
     pub aim: Vec<AimError>,
     /// Frame capture to the track list published, ms, per list with tracks.
     pub capture_to_tracks_ms: Vec<f64>,
@@ -193,7 +197,18 @@ fn run_trial(
         .map_err(|e| anyhow!("{}: {e}", db.display()))?;
     let truth = read_first_frame_truth(&dir.join("truth.jsonl"))?;
     let field = read_field_events(&dir.join("truth.events.jsonl"))?;
-    let (fruits, cycles) = score_trial(&truth, &attempts, &field);
+    let unreachable: Vec<[f64; 3]> = log
+        .frozen(run.run_id)
+        .map_err(|e| anyhow!("{}: {e}", db.display()))?
+        .into_iter()
+        .filter(|f| f.reason == "unreachable")
+        .map(|f| f.position_base_mm)
+        .collect();
+    let refused = attempts
+        .iter()
+        .filter(|a| a.outcome.as_deref() == Some("refused"))
+        .count();
+    let (fruits, cycles) = score_trial(&truth, &attempts, &unreachable, &field);
     let aim = aim_errors(&truth, &attempts);
     let causes = causes_by_level(&truth, &field.causes);
     // The per-frame truth is large and regenerable from the seed; its first frame (what the
@@ -213,6 +228,8 @@ fn run_trial(
         fruits,
         cycles,
         attempts: attempts.len(),
+        refused,
+        unreachable: unreachable.len(),
         aim,
         causes,
         harvested_in_field: field.harvested.len(),
@@ -243,7 +260,18 @@ pub fn run_eval_harvest(opts: &EvalHarvestOptions) -> anyhow::Result<Vec<Trial>>
     // Fail on a bad base config before the first trial starts anything.
     pepper_config::load(&opts.base_config).map_err(|e| anyhow!("{}: {e}", opts.base_config.display()))?;
     std::fs::create_dir_all(&opts.out).with_context(|| format!("creating {}", opts.out.display()))?;
-    let variants = variants(opts.ablations);
+    let mut variants = variants(opts.ablations || !opts.only.is_empty());
+    if !opts.only.is_empty() {
+        if let Some(bad) = opts
+            .only
+            .iter()
+            .find(|n| !variants.iter().any(|v| v.name == n.as_str()))
+        {
+            let known: Vec<&str> = variants.iter().map(|v| v.name).collect();
+            return Err(anyhow!("--variants: unknown variant {bad:?} (known: {known:?})"));
+        }
+        variants.retain(|v| opts.only.iter().any(|n| n == v.name));
+    }
     let total = variants.len() * opts.seeds.len();
     let started = Instant::now();
     let mut trials = Vec::new();
