@@ -17,8 +17,8 @@ use crate::settle::{verdict, Verdict};
 use bytemuck::Zeroable;
 use pepper_hwio::journal::JournalView;
 use pepper_shared_types::{
-    ArmState, PickId, PickOutcome, PickRequest, PickResult, RejectReason, TrackList, ARM_FLAG_PICK_IN_PROGRESS,
-    FORMAT_VERSION,
+    ArmState, PickId, PickOutcome, PickRequest, PickResult, RejectReason, TrackList,
+    ARM_FLAG_PICK_IN_PROGRESS, FORMAT_VERSION,
 };
 use std::path::PathBuf;
 

@@ -134,7 +134,10 @@ fn report(event: DriverEvent, runtime: &mut StageRuntime, service: &str, run_id:
         DriverEvent::Rejected { what, reason } => runtime.reject(what, reason),
         DriverEvent::Unexpected(what) => log::warn!("ignored: {what}"),
         DriverEvent::AwaitingJournal { request_id, why } => {
-            log::info!("pick {}: nothing new is picked until its end is known: {why}", PickId(request_id))
+            log::info!(
+                "pick {}: nothing new is picked until its end is known: {why}",
+                PickId(request_id)
+            )
         }
         DriverEvent::Completed => {
             log::info!("harvest task complete: run {run_id} ended in the harvest log")
