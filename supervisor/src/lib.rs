@@ -9,5 +9,6 @@ pub mod figures;
 pub mod observe;
 pub mod operator;
 pub mod safety;
+pub mod sched;
 pub mod supervise;
 pub mod systemd;

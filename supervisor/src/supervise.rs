@@ -152,6 +152,16 @@ struct Slot {
     args: Vec<String>,
     child: Option<StageChild>,
     heartbeats: MessageSubscriber<Heartbeat>,
+    /// Silence past this is a hang: `heartbeat_deadline_ms`, or the tighter
+    /// `motion_heartbeat_deadline_ms` of a stage that commands the arm.
+    deadline: Duration,
+    /// Past the deadline, a stage the kernel shows waiting for a CPU or the disk gets this much longer
+    /// (`motion_starved_grace_ms` for a motion stage, none for the others).
+    starved_grace: Duration,
+    /// The main thread's scheduler counters at the last beat (motion stages only).
+    sched_at_beat: Option<crate::sched::SchedSample>,
+    /// Silent past the deadline but starved: judged again on every pass.
+    starved_since: Option<Instant>,
     last_beat: Option<Instant>,
     healthy: bool,
     restarts: u32,
@@ -193,7 +203,6 @@ pub fn run(config: &Config, opts: &RunOptions) -> Result<RunSummary, SupervisorE
     }
     let node = create_named_node("supervisor")?;
     let config_arg = opts.config_path.display().to_string();
-    let deadline = Duration::from_millis(sup.heartbeat_deadline_ms);
     let startup = Duration::from_millis(sup.startup_timeout_ms);
     let grace = Duration::from_millis(sup.stop_grace_ms);
     if sup.stages.len() > MAX_SUPERVISED_STAGES {
@@ -213,6 +222,7 @@ pub fn run(config: &Config, opts: &RunOptions) -> Result<RunSummary, SupervisorE
             continue;
         }
         let binary = stage_binary(name).map_err(SupervisorError::Setup)?;
+        let deadline = Duration::from_millis(sup.heartbeat_deadline_ms_of(name));
         listeners.push(HeartbeatListener::new(&node, &ns, stage, deadline)?);
         slots.push(Slot {
             name: name.clone(),
@@ -221,6 +231,14 @@ pub fn run(config: &Config, opts: &RunOptions) -> Result<RunSummary, SupervisorE
             args: vec!["--config".into(), config_arg.clone()],
             child: None,
             heartbeats: MessageSubscriber::new(&node, &pepper_shared_types::heartbeat(&ns, stage))?,
+            deadline,
+            starved_grace: if sup.is_motion_stage(name) {
+                Duration::from_millis(sup.motion_starved_grace_ms)
+            } else {
+                Duration::ZERO
+            },
+            sched_at_beat: None,
+            starved_since: None,
             last_beat: None,
             healthy: false,
             restarts: 0,
@@ -239,11 +257,11 @@ pub fn run(config: &Config, opts: &RunOptions) -> Result<RunSummary, SupervisorE
         .create::<Svc>()
         .map_err(|e| SupervisorError::Setup(format!("iceoryx2 waitset: {e:?}")))?;
     let mut guards = Vec::new();
-    for l in &listeners {
-        // The WaitSet wakes us when a stage's heartbeat event has been silent for `deadline`.
+    for (l, slot) in listeners.iter().zip(&slots) {
+        // The WaitSet wakes us when a stage's heartbeat event has been silent for its deadline.
         guards.push(
             waitset
-                .attach_deadline(l.listener(), deadline)
+                .attach_deadline(l.listener(), slot.deadline)
                 .map_err(|e| SupervisorError::Setup(format!("iceoryx2 waitset deadline: {e:?}")))?,
         );
     }
@@ -306,7 +324,7 @@ pub fn run(config: &Config, opts: &RunOptions) -> Result<RunSummary, SupervisorE
         let mut failures = Vec::new();
         for (i, slot) in slots.iter_mut().enumerate() {
             let was_healthy = slot.healthy;
-            if let Some(f) = check_slot(slot, i, now, missed[i], deadline, startup, opts) {
+            if let Some(f) = check_slot(slot, i, now, missed[i], startup, opts) {
                 failures.push(f);
             } else if slot.healthy && !was_healthy {
                 safety.stage_healthy(slot.stage);
@@ -484,7 +502,6 @@ fn check_slot(
     index: usize,
     now: Instant,
     missed_deadline: bool,
-    deadline: Duration,
     startup: Duration,
     opts: &RunOptions,
 ) -> Option<Failure> {
@@ -510,7 +527,23 @@ fn check_slot(
             beat_now = true;
         }
     }
-    let confirmed_silent = missed_deadline && !beat_now && !beat_within(slot, now, deadline);
+    if beat_now {
+        if let Some(since) = slot.starved_since.take() {
+            log::info!(
+                "{} beat again after about {} ms starved: not hung",
+                slot.name,
+                slot.deadline.as_millis() + now.duration_since(since).as_millis()
+            );
+        }
+        if !slot.starved_grace.is_zero() {
+            slot.sched_at_beat = pid.and_then(crate::sched::sample);
+        }
+    }
+    let deadline = slot.deadline;
+    let confirmed_silent = (missed_deadline || slot.starved_since.is_some())
+        && !beat_now
+        && !beat_within(slot, now, deadline)
+        && !starved_grace(slot, now, pid);
     let child = slot.child.as_mut()?;
     let (kind, reason) = if let Some(status) = child.try_wait() {
         (FailureKind::Died, describe_exit(status))
@@ -533,13 +566,34 @@ fn check_slot(
     let mut child = slot.child.take()?;
     let ran_for = child.started.elapsed();
     let pid = child.pid();
+    // How long the silence really was, and what the kernel says the stage did meanwhile (read
+    // before the kill): for the false-alarm figures in docs/results.md.
+    let silence = match (kind, slot.last_beat) {
+        (FailureKind::Hung, Some(t)) => {
+            let sched = match (slot.sched_at_beat, crate::sched::sample(pid)) {
+                (Some(a), Some(b)) => format!(
+                    ", {}, state {}",
+                    crate::sched::describe(a, b),
+                    crate::sched::state(pid).unwrap_or('?')
+                ),
+                _ => String::new(),
+            };
+            format!(
+                "; last beat seen {} ms ago{sched}",
+                now.duration_since(t).as_millis()
+            )
+        }
+        _ => String::new(),
+    };
     child.kill();
-    log::warn!("{} (pid {pid}) failed: {reason}", slot.name);
+    log::warn!("{} (pid {pid}) failed: {reason}{silence}", slot.name);
     if ran_for > Duration::from_secs(30) {
         slot.backoff.reset();
     }
     slot.healthy = false;
     slot.last_beat = None;
+    slot.sched_at_beat = None;
+    slot.starved_since = None;
     slot.last_exit = reason.clone();
     emit(
         opts,
@@ -557,6 +611,35 @@ fn check_slot(
         kind,
         reason,
     })
+}
+
+/// Whether a stage silent past its deadline is still within its grace because the kernel shows
+/// it waiting for a CPU or the disk since its last beat (crate::sched). Stopped, asleep and spinning stages
+/// get none, and nobody gets more than `starved_grace` past the deadline.
+fn starved_grace(slot: &mut Slot, now: Instant, pid: Option<u32>) -> bool {
+    let (Some(at_beat), Some(last), Some(pid)) = (slot.sched_at_beat, slot.last_beat, pid) else {
+        return false;
+    };
+    let silence = now.duration_since(last);
+    if slot.starved_grace.is_zero() || silence >= slot.deadline + slot.starved_grace {
+        return false;
+    }
+    let (Some(sample), Some(state)) = (crate::sched::sample(pid), crate::sched::state(pid)) else {
+        return false;
+    };
+    if !crate::sched::starved(at_beat, sample, state, silence) {
+        return false;
+    }
+    if slot.starved_since.is_none() {
+        slot.starved_since = Some(now);
+        log::warn!(
+            "{}: no heartbeat for {} ms, but waiting for the machine ({}, state {state}): not hung yet",
+            slot.name,
+            silence.as_millis(),
+            crate::sched::describe(at_beat, sample)
+        );
+    }
+    true
 }
 
 /// Whether a heartbeat message came within `deadline`. The WaitSet's deadline wakes the loop;

@@ -34,7 +34,8 @@ fn run(config: &pepper_config::Config) -> anyhow::Result<()> {
     let server = RequestServer::<PickRequest, PickResult>::new(&node, &pepper_shared_types::pick(ns))?;
     let arm_state = MessagePublisher::<ArmState>::new(&node, &pepper_shared_types::arm_state(ns))?;
     let safety = MessageSubscriber::<SafetyCommand>::new(&node, &pepper_shared_types::safety(ns))?;
-    let period = Duration::from_millis(config.supervisor.heartbeat_period_ms);
+    // A motion stage beats faster (supervisor.motion_heartbeat_period_ms): its hang stops the arm.
+    let period = Duration::from_millis(config.supervisor.heartbeat_period_ms_of("hwio"));
     let mut runtime = StageRuntime::new(&node, ns, StageId::Hwio, period)?;
     let state_period = Duration::from_secs_f64(1.0 / config.arm.state_publish_hz);
     let mut settings = HwioSettings::from_config(config);

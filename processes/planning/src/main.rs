@@ -154,7 +154,8 @@ fn run(config: &pepper_config::Config, new_run: bool) -> anyhow::Result<()> {
     let mut link = IpcPickLink {
         client: RequestClient::new(&node, &service)?,
     };
-    let period = Duration::from_millis(config.supervisor.heartbeat_period_ms);
+    // A motion stage beats faster (supervisor.motion_heartbeat_period_ms): its hang stops the arm.
+    let period = Duration::from_millis(config.supervisor.heartbeat_period_ms_of("planning"));
     let mut runtime = StageRuntime::new(&node, ns, StageId::Planning, period)?;
     let session = start_session(config, new_run)?;
     let run_id = session.run_id();
@@ -169,6 +170,8 @@ fn run(config: &pepper_config::Config, new_run: bool) -> anyhow::Result<()> {
             driver.on_arm_state(&s)?;
         }
         while let Some(list) = tracks.receive()? {
+            // A backlog after a slow commit is worked through without going silent.
+            runtime.tick();
             let _span = tracing::info_span!("track_list", sequence = list.frame_sequence).entered();
             runtime.count_in();
             let now = monotonic_ns();

@@ -42,7 +42,7 @@ fn run(argv0: &str, name: &str, config: &pepper_config::Config) -> anyhow::Resul
         StageId::from_name(name).ok_or_else(|| anyhow::anyhow!("run me as pepper-<stage>, not {argv0}"))?;
     let ns = &config.ipc.namespace;
     let node = create_node(stage)?;
-    let period = Duration::from_millis(config.supervisor.heartbeat_period_ms);
+    let period = Duration::from_millis(config.supervisor.heartbeat_period_ms_of(name));
     let mut runtime = StageRuntime::new(&node, ns, stage, period)?;
     if stage != StageId::Hwio {
         log::info!("fake {name} running");
