@@ -71,6 +71,18 @@ fn signal_until_stop(ctl: &Controller, run: &mut Spawned, stage: &str, sig: Sign
     wait_stop(ctl, run, sent, what).duration_since(sent)
 }
 
+/// `supervisor.motion_heartbeat_deadline_ms` by default: hwio and planning (the stages that
+/// command the arm) count as hung after this much silence, whatever the other stages' deadline.
+const MOTION_DEADLINE_MS: u64 = 50;
+
+/// What a test asserts of SIGSTOP -> StopMotion for a motion stage: generous, so that it holds
+/// on a loaded 2-core machine; the figure itself (target p99 under 100 ms) is printed and
+/// reported in docs/results.md.
+const HANG_STOP_BOUND: Duration = Duration::from_millis(500);
+
+/// `arm.call_timeout_ms` in these tests' configs.
+const CALL_TIMEOUT: Duration = Duration::from_millis(2000);
+
 /// Kills per kind (PEPPER_SAFE_STATE_ROUNDS; more for a measurement run, 5 in CI).
 fn rounds() -> usize {
     std::env::var("PEPPER_SAFE_STATE_ROUNDS")
@@ -169,7 +181,8 @@ fn stage_deaths_and_hangs_stop_the_arm_at_the_controller_then_resume() {
     std::fs::remove_file(&pick_file).expect("rm pick file");
     wait_resumed(&mut run);
 
-    // hwio hangs (SIGSTOP): found by its heartbeat deadline, killed, then the direct stop.
+    // hwio hangs (SIGSTOP): found by its motion-stage heartbeat deadline (50 ms by default, not
+    // the 600 ms of the other stages here), killed, then the direct stop.
     let pid = run.latest_pid("hwio");
     let hang_to_stop = signal_until_stop(
         &ctl,
@@ -178,7 +191,10 @@ fn stage_deaths_and_hangs_stop_the_arm_at_the_controller_then_resume() {
         Signal::SIGSTOP,
         "StopMotion after hwio hung",
     );
-    run.wait_for_text("hwio hang", &format!("hwio (pid {pid}) failed: no heartbeat"));
+    run.wait_for_text(
+        "hwio hang",
+        &format!("hwio (pid {pid}) failed: no heartbeat for {MOTION_DEADLINE_MS} ms (hung)"),
+    );
     wait_resumed(&mut run);
 
     let (p50, p99, max) = percentiles_ms(&via_hwio);
@@ -186,7 +202,7 @@ fn stage_deaths_and_hangs_stop_the_arm_at_the_controller_then_resume() {
     let (p50, p99, max) = percentiles_ms(&direct);
     eprintln!("hwio death -> StopMotion at the controller, direct: n {} p50 {p50:.1} ms p99 {p99:.1} ms max {max:.1} ms", direct.len());
     eprintln!(
-        "hwio SIGSTOP -> StopMotion (includes the 600 ms heartbeat deadline): {:.1} ms",
+        "hwio SIGSTOP -> StopMotion (includes the {MOTION_DEADLINE_MS} ms motion heartbeat deadline): {:.1} ms",
         hang_to_stop.as_secs_f64() * 1e3
     );
     eprintln!(
@@ -194,8 +210,8 @@ fn stage_deaths_and_hangs_stop_the_arm_at_the_controller_then_resume() {
         ctl.emu.max_concurrent_rpc_clients()
     );
     assert!(
-        hang_to_stop >= Duration::from_millis(400),
-        "a hang is a missed deadline"
+        hang_to_stop < HANG_STOP_BOUND,
+        "hwio SIGSTOP -> StopMotion took {hang_to_stop:?}"
     );
     for d in via_hwio.iter().chain(&direct) {
         assert!(*d < Duration::from_secs(5), "a stop took {d:?}");
@@ -478,5 +494,113 @@ fn a_sigkilled_supervisor_has_the_arm_stopped_and_the_next_start_brings_it_home(
     for d in &stops {
         assert!(*d < Duration::from_secs(5), "a stop took {d:?}");
     }
+    assert!(run.stop_with(Signal::SIGTERM).success());
+}
+
+/// Issue 17 part 3: a hang of a stage that commands the arm, during arm motion, stops the arm
+/// within the motion stages' own heartbeat deadline. Real hwio and planning on the FR5
+/// emulator at real-time speed; this test plays planning's part for the picks (the real planning
+/// runs beside it with nothing to pick). Each round sends a pick, waits until the arm moves, and
+/// SIGSTOPs planning (hwio stops the arm on the supervisor's SafetyCommand) or hwio (the
+/// supervisor kills it and sends StopMotion over its own connection). Prints p50/p99/max of
+/// SIGSTOP -> StopMotion received by the controller (PEPPER_SAFE_STATE_ROUNDS per kind, 5 by
+/// default) and the hang verdicts that no SIGSTOP caused; asserts only a generous bound.
+#[test]
+fn hangs_of_hwio_and_planning_mid_motion_stop_the_arm_within_the_motion_deadline() {
+    use pepper_shared_types::ipc::{create_named_node, MessageSubscriber, RequestClient};
+    use pepper_shared_types::{ArmState, PickRequest, PickResult, ARM_FLAG_MOVING};
+    let (ctl, board) = real_hardware();
+    let ns = unique_namespace("hangstop");
+    let dir = fresh_temp_dir("hangstop");
+    let toml = hardware_config(
+        &ns,
+        (ctl.rpc_port(), ctl.state_port()),
+        board.device_path(),
+        "call_timeout_ms = 2000",
+        &dir.join("harvest.sqlite"),
+    );
+    let cfg = write_config_in(&dir, &toml);
+    let loaded = pepper_config::load(&cfg).expect("config");
+    assert_eq!(
+        loaded.supervisor.heartbeat_deadline_ms_of("hwio"),
+        MOTION_DEADLINE_MS,
+        "the shipped default is what is measured"
+    );
+    assert_eq!(
+        loaded.supervisor.heartbeat_deadline_ms_of("planning"),
+        MOTION_DEADLINE_MS
+    );
+    let mut run = Spawned::pepper_run(&cfg);
+    run.wait_until_healthy(3);
+    run.seen_or_wait_for("hwio ready", "ready for picks");
+    let node = create_named_node("hangstoptest").expect("node");
+    let client = RequestClient::<PickRequest, PickResult>::new(&node, &pepper_shared_types::pick(&ns))
+        .expect("pick client");
+    let arm = MessageSubscriber::<ArmState>::new(&node, &pepper_shared_types::arm_state(&ns)).expect("arm");
+    let mut figures: Vec<(&str, Vec<Duration>)> = vec![("planning", Vec::new()), ("hwio", Vec::new())];
+    let mut request_id = 0x4a46_0000_u64;
+    for _ in 0..rounds() {
+        for (stage, samples) in figures.iter_mut() {
+            request_id += 1;
+            let request = PickRequest {
+                requested_time_ns: pepper_shared_types::time::monotonic_ns(),
+                ..pick_request(request_id, 1, FRUIT_A)
+            };
+            let _pending = client.send(&request).expect("send pick");
+            wait_until("the arm moving for the pick", 2, || {
+                arm.receive()
+                    .ok()
+                    .flatten()
+                    .is_some_and(|a| a.flags & ARM_FLAG_MOVING != 0 && a.pick_request_id == request_id)
+            });
+            let pid = run.latest_pid(stage);
+            let what = format!("StopMotion after {stage} hung mid-motion");
+            let d = signal_until_stop(&ctl, &mut run, stage, Signal::SIGSTOP, &what);
+            let verdict = run.wait_for_text(
+                "the hang verdict",
+                &format!("{stage} (pid {pid}) failed: no heartbeat for {MOTION_DEADLINE_MS} ms (hung)"),
+            );
+            // The silence when the verdict fell bounds SIGSTOP -> verdict from above.
+            let silence_ms: u64 = text_between(&verdict, "last beat seen ", ' ')
+                .and_then(|v| v.parse().ok())
+                .unwrap_or_else(|| panic!("no silence in {verdict:?}"));
+            assert!(
+                silence_ms < HANG_STOP_BOUND.as_millis() as u64,
+                "{stage}: verdict after {silence_ms} ms"
+            );
+            eprintln!("{stage} SIGSTOP -> StopMotion: {:.1} ms", d.as_secs_f64() * 1e3);
+            samples.push(d);
+            wait_resumed(&mut run);
+            run.wait_for_text("hwio back home", "accepting picks");
+            // Drain the states of the stopped pick: the next round waits for its own.
+            while arm.receive().ok().flatten().is_some() {}
+        }
+    }
+    let verdicts = run
+        .seen
+        .iter()
+        .filter(|l| l.contains("failed: no heartbeat"))
+        .count();
+    let blows = figures.iter().map(|(_, v)| v.len()).sum::<usize>();
+    for (stage, samples) in &figures {
+        let (p50, p99, max) = percentiles_ms(samples);
+        eprintln!(
+            "{stage} SIGSTOP mid-motion -> StopMotion at the controller: n {} p50 {p50:.1} ms p99 {p99:.1} ms max {max:.1} ms",
+            samples.len()
+        );
+        // hwio sends its StopMotion on its one controller connection after the call in flight
+        // there: a call the (loaded) emulator does not answer delays it by up to the call
+        // timeout (seen once in 60 hangs; docs/results.md). The bound allows for that.
+        for d in samples {
+            assert!(
+                *d < HANG_STOP_BOUND + CALL_TIMEOUT,
+                "{stage} SIGSTOP -> StopMotion took {d:?}"
+            );
+        }
+    }
+    eprintln!(
+        "hang verdicts {verdicts} for {blows} SIGSTOPs: {} spurious",
+        verdicts.saturating_sub(blows)
+    );
     assert!(run.stop_with(Signal::SIGTERM).success());
 }
