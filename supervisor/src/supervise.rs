@@ -624,7 +624,13 @@ fn starved_grace(slot: &mut Slot, now: Instant, pid: Option<u32>) -> bool {
     if slot.starved_grace.is_zero() || silence >= slot.deadline + slot.starved_grace {
         return false;
     }
-    let (Some(sample), Some(state)) = (crate::sched::sample(pid), crate::sched::state(pid)) else {
+    // The state first: a stage seen asleep has had any run-queue wait before it counted by then
+    // (the kernel counts a wait when it ends), so a wait that ended between the two reads is
+    // never missed.
+    let Some(state) = crate::sched::state(pid) else {
+        return false;
+    };
+    let Some(sample) = crate::sched::sample(pid) else {
         return false;
     };
     if !crate::sched::starved(at_beat, sample, state, silence) {
