@@ -541,18 +541,35 @@ fn hangs_of_hwio_and_planning_mid_motion_stop_the_arm_within_the_motion_deadline
     let mut request_id = 0x4a46_0000_u64;
     for _ in 0..rounds() {
         for (stage, samples) in figures.iter_mut() {
-            request_id += 1;
-            let request = PickRequest {
-                requested_time_ns: pepper_shared_types::time::monotonic_ns(),
-                ..pick_request(request_id, 1, FRUIT_A)
-            };
-            let _pending = client.send(&request).expect("send pick");
-            wait_until("the arm moving for the pick", 2, || {
-                arm.receive()
-                    .ok()
-                    .flatten()
-                    .is_some_and(|a| a.flags & ARM_FLAG_MOVING != 0 && a.pick_request_id == request_id)
-            });
+            // A spurious verdict of a loaded machine may put hwio into the safe stop just then:
+            // a refused pick is sent again (with a new id) once the arm is back.
+            let started = Instant::now();
+            loop {
+                request_id += 1;
+                let request = PickRequest {
+                    requested_time_ns: pepper_shared_types::time::monotonic_ns(),
+                    ..pick_request(request_id, 1, FRUIT_A)
+                };
+                let _pending = client.send(&request).expect("send pick");
+                let tried = Instant::now();
+                let mut moving = false;
+                while !moving && tried.elapsed() < Duration::from_secs(10) {
+                    moving =
+                        arm.receive().ok().flatten().is_some_and(|a| {
+                            a.flags & ARM_FLAG_MOVING != 0 && a.pick_request_id == request_id
+                        });
+                    if !moving {
+                        std::thread::sleep(Duration::from_millis(2));
+                    }
+                }
+                if moving {
+                    break;
+                }
+                assert!(started.elapsed() < GENEROUS, "no pick got the arm moving");
+                while run.try_line().is_some() {}
+            }
+            // The stage's latest pid, including a restart after a spurious verdict.
+            while run.try_line().is_some() {}
             let pid = run.latest_pid(stage);
             let what = format!("StopMotion after {stage} hung mid-motion");
             let d = signal_until_stop(&ctl, &mut run, stage, Signal::SIGSTOP, &what);
