@@ -41,7 +41,9 @@ pub struct ArmConfig {
     pub unload_height_above_basket_mm: f64,
     /// The release point is chosen on the way home: the point of the disc of this radius around
     /// the basket's vertical axis (at the unload height) with the shortest path from P to it and
-    /// on to the initial pose; 0 releases above the centre only, mm. Keep it inside the rim.
+    /// on to the initial pose; 0 releases above the centre only, mm. Keep it inside the rim, and
+    /// out of the arm's inner limit: around the default basket 60 mm already puts the release
+    /// where the wrist would sit inside the base column.
     pub unload_radius_mm: f64,
     /// Corner smoothing: the retreat's MoveL blends into the next joint move within this radius
     /// of P (MoveL `blendR`), mm; 0 stops at P.
@@ -88,7 +90,7 @@ impl Default for ArmConfig {
             // cycle matches the paper's Figure 17 split (see docs/hwio.md).
             basket_center_mm: [-200.0, 280.0, 200.0],
             unload_height_above_basket_mm: 150.0,
-            unload_radius_mm: 100.0,
+            unload_radius_mm: 40.0,
             retreat_blend_mm: 40.0,
             open_during_approach: true,
             speed_percent: 50.0,

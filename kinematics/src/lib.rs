@@ -359,7 +359,7 @@ mod tests {
             let found = sols.iter().any(|s| {
                 s.iter().zip(&q).all(|(a, b)| {
                     let d = (a - b).rem_euclid(360.0);
-                    d < 1e-5 || d > 360.0 - 1e-5
+                    !(1e-5..=360.0 - 1e-5).contains(&d)
                 })
             });
             assert!(found, "{q:?} not among {sols:?}");

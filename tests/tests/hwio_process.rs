@@ -265,11 +265,11 @@ fn a_pick_request_runs_the_whole_cycle_on_the_wire() {
         near(&moves[2].1, [150.0, 500.0, 420.0]),
         "retreat to P: {moves:?}"
     );
-    // Released on the way home: 150 mm above the basket, 100 mm off its axis.
+    // Released on the way home: 150 mm above the basket, 40 mm (arm.unload_radius_mm) off its axis.
     let u = moves[3].1;
     let off = ((u[0] + 200.0).powi(2) + (u[1] - 280.0).powi(2)).sqrt();
     assert!(
-        (off - 100.0).abs() < 1.0 && (u[2] - 350.0).abs() < 1.0,
+        (off - 40.0).abs() < 1.0 && (u[2] - 350.0).abs() < 1.0,
         "{moves:?}"
     );
     // The retreat is the one blended move (40 mm before P), the advance stops at the junction.
@@ -283,7 +283,7 @@ fn a_pick_request_runs_the_whole_cycle_on_the_wire() {
             c.params
                 .first()
                 .and_then(|v| v.as_array())
-                .and_then(|a| pepper_hwio::fr5::MoveL::from_wire(a))
+                .and_then(pepper_hwio::fr5::MoveL::from_wire)
         })
         .map(|m| m.blend_r)
         .collect();

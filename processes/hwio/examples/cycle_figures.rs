@@ -45,7 +45,7 @@ fn measure(name: &str, cfg: &pepper_config::Config) -> anyhow::Result<Measured> 
         ..Default::default()
     })?;
     let physics = Arc::new(Mutex::new(HarvestPhysics::new(
-        HarvestPhysicsConfig::from_config(&cfg),
+        HarvestPhysicsConfig::from_config(cfg),
         Box::new(InMemoryField::new(junctions)),
     )));
     let pose = emu.pose_handle();
@@ -70,7 +70,7 @@ fn measure(name: &str, cfg: &pepper_config::Config) -> anyhow::Result<Measured> 
     )?;
     let cycle = PickCycle::new(
         PickGeometry::from_config(&cfg.arm),
-        PickSettings::from_config(&cfg),
+        PickSettings::from_config(cfg),
     );
     let abort = AtomicBool::new(false);
     println!("{name}:");

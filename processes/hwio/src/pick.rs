@@ -689,13 +689,16 @@ mod tests {
         // The release point: on the disc above the basket, the one on the way home.
         let u = plan.unload;
         let off = ((u[0] + 200.0).powi(2) + (u[1] - 280.0).powi(2)).sqrt();
-        assert!((off - 100.0).abs() < 1e-9 && (u[2] - 350.0).abs() < 1e-9, "{u:?}");
+        assert!(
+            (off - g.unload_radius_mm).abs() < 1e-9 && (u[2] - 350.0).abs() < 1e-9,
+            "{u:?}"
+        );
         let d = |a: &[f64], b: &[f64]| {
             ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
         };
         let via = |x: &[f64]| d(&p, x) + d(x, &g.initial_pose);
         assert!(
-            via(&u) < via(&[-200.0, 280.0, 350.0]) - 50.0,
+            via(&u) < via(&[-200.0, 280.0, 350.0]) - 0.5 * g.unload_radius_mm,
             "shorter than via the centre: {u:?}"
         );
         assert_eq!(&u[3..], &plan.grip[3..]);

@@ -74,7 +74,8 @@ impl ArmReach {
     }
 
     pub fn from_config(arm: &pepper_config::ArmConfig) -> Result<Self, String> {
-        Self::new(PickGeometry::from_config(arm), [0.0; 3])
+        // The TCP the controller is configured with (the emulator moves the same tool).
+        Self::new(PickGeometry::from_config(arm), arm.tcp_in_flange_mm)
     }
 
     pub fn home_joints(&self) -> &Joints6 {
@@ -96,13 +97,18 @@ impl ArmReach {
         kin::iso_to_pose(&flange)
     }
 
-    /// IK of a TCP pose from `seed`, within the joint limits.
+    /// IK of a TCP pose from `seed`, within the joint limits: the very call the controller
+    /// emulator makes (`Tool::inverse`), so that the two agree on the posture they land in
+    /// (the numeric polish from a seed is not continuous in its input: a flange pose that went
+    /// through Euler angles once more found another home posture, from which the unload point
+    /// had no solution that the emulator's home posture had).
     pub fn solve(&self, tcp: &Pose6, seed: &Joints6) -> Option<Joints6> {
-        let flange = self.flange_pose(tcp);
-        if !within_wrist_reach(&flange) {
+        if !within_wrist_reach(&self.flange_pose(tcp)) {
             return None;
         }
-        kin::inverse(&flange, seed).filter(kin::within_limits)
+        kin::Tool::new(self.tcp_in_flange_mm)
+            .inverse(tcp, seed)
+            .filter(kin::within_limits)
     }
 
     /// A waypoint: inside the box and solvable from `seed`.
@@ -232,7 +238,7 @@ mod tests {
         let r = reach();
         let o = [-90.0, 0.0, 0.0];
         let pose = |p: [f64; 3]| [p[0], p[1], p[2], o[0], o[1], o[2]];
-        let unload = pose([-100.0, 280.0, 350.0]);
+        let unload = pose([-200.0, 280.0, 350.0]);
         // 600 mm ahead of the base at working height: reachable.
         let j = r
             .check_pick(
@@ -241,7 +247,8 @@ mod tests {
                 &unload,
             )
             .expect("reachable");
-        let back = kin::forward(&j.grip);
+        let tool = kin::Tool::new(pepper_config::ArmConfig::default().tcp_in_flange_mm);
+        let back = tool.tcp_pose(&j.grip);
         assert!((back[1] - 600.0).abs() < 0.5, "{back:?}");
         // 1 m ahead is beyond the FR5's reach (and P outside the box).
         let e = r
@@ -276,8 +283,9 @@ mod tests {
         let target = [150.0, 600.0, 400.0];
         let j = r.check_target(&target).expect("reachable");
         let plan = g.plan(target).expect("inside the box");
+        let tool = kin::Tool::new(pepper_config::ArmConfig::default().tcp_in_flange_mm);
         let at = |q: &Joints6, w: &Pose6| {
-            let p = kin::forward(q);
+            let p = tool.tcp_pose(q);
             ((p[0] - w[0]).powi(2) + (p[1] - w[1]).powi(2) + (p[2] - w[2]).powi(2)).sqrt() < 0.5
         };
         assert!(at(&j.approach, &plan.approach) && at(&j.grip, &plan.grip) && at(&j.unload, &plan.unload));
@@ -290,5 +298,52 @@ mod tests {
         ));
         assert_eq!(r.check_target(&[f64::NAN, 0.0, 0.0]), Err(Unreachable::NonFinite));
         assert!(r.check_target(&[650.0, 700.0, 870.0]).is_err());
+    }
+
+    #[test]
+    fn the_reach_model_is_the_controllers_with_the_tool() {
+        // The tool from the config (the home posture is the emulator's: Tool::inverse from the
+        // same seed), not the bare flange.
+        let arm = pepper_config::ArmConfig::default();
+        let r = reach();
+        let tool = kin::Tool::new(arm.tcp_in_flange_mm);
+        let home = tool.tcp_pose(r.home_joints());
+        assert!(
+            (0..3).all(|i| (home[i] - arm.initial_pose[i]).abs() < 0.01),
+            "{home:?} against {:?}",
+            arm.initial_pose
+        );
+        let emulator_home = tool
+            .inverse(&arm.initial_pose, &[90.0, -90.0, 90.0, -90.0, -90.0, 0.0])
+            .expect("home");
+        assert_eq!(r.home_joints(), &emulator_home);
+    }
+
+    #[test]
+    fn wherever_the_grip_is_reachable_so_is_the_release_on_the_way_home() {
+        // The release disc must not reach in toward the base column, where the wrist would
+        // sit inside it (a 100 mm disc around the default basket did, for almost every fruit).
+        let arm = pepper_config::ArmConfig::default();
+        let r = reach();
+        let g = PickGeometry::from_config(&arm);
+        let (mut tried, mut released) = (0, 0);
+        for x in (-300..=500).step_by(50) {
+            for y in (450..=800).step_by(50) {
+                for z in (250..=650).step_by(50) {
+                    let t = [x as f64, y as f64, z as f64];
+                    let Ok(plan) = g.plan(t) else { continue };
+                    if r.check_pick(&plan.approach, &plan.grip, &plan.approach).is_err() {
+                        continue;
+                    }
+                    tried += 1;
+                    if r.check_target(&t).is_ok() {
+                        released += 1;
+                    } else {
+                        panic!("{t:?}: grip reachable, release {:?} not", plan.unload);
+                    }
+                }
+            }
+        }
+        assert!(tried > 500 && released == tried, "{released}/{tried}");
     }
 }

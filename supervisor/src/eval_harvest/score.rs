@@ -392,7 +392,7 @@ mod tests {
         assert_eq!(cycles, vec![[0.1, 0.3, 0.4]]);
         // Planning froze the heavy one as out of reach: detected, out of reach, not a pick.
         let (fruits, cycles) = score_trial(&truth, &attempts, &[[198.0, 801.0, 400.0]], &field);
-        assert_eq!(table(&fruits)[3], row(1, 1, 0, 0, 1));
+        assert_eq!(table(&fruits)[3], row(1, 1, 0, 0, 1, 0));
         assert_eq!(cycles.len(), 1);
     }
 

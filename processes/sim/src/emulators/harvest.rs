@@ -233,9 +233,9 @@ impl FieldModel for InMemoryField {
             .iter_mut()
             .filter(|s| s.fruit_id.map(u64::from) == Some(fruit_id))
         {
-            for k in 0..3 {
-                s.capsule.a[k] += d[k];
-                s.capsule.b[k] += d[k];
+            for (k, dk) in d.iter().enumerate() {
+                s.capsule.a[k] += dk;
+                s.capsule.b[k] += dk;
             }
         }
     }
@@ -526,9 +526,9 @@ impl HarvestPhysics {
                 let d = [push.x, push.y, push.z];
                 self.field.displace(id, d);
                 for o in solids.iter_mut().filter(|o| o.fruit_id == s.fruit_id) {
-                    for k in 0..3 {
-                        o.capsule.a[k] += d[k];
-                        o.capsule.b[k] += d[k];
+                    for (k, dk) in d.iter().enumerate() {
+                        o.capsule.a[k] += dk;
+                        o.capsule.b[k] += dk;
                     }
                 }
                 self.note((c.part, s.part, 2), c.penetration_mm, Some(d), |t| {
