@@ -34,14 +34,16 @@ pub(super) struct Motion {
 }
 
 /// A queued motion starts where the arm is: after a blend that is short of the last target.
-fn starting_from(mut m: Motion, joints: Joints6) -> Motion {
+fn starting_from(mut m: Motion, joints: Joints6, tool: &Tool) -> Motion {
     match m.path {
         PathKind::Joint { to, .. } => {
             m.path = PathKind::Joint { from: joints, to };
             m.length = joint_length(&joints, &to);
         }
         PathKind::Linear { to, seed_to, .. } => {
-            let from = kinematics::forward_iso(&joints);
+            // The TCP, as `to` is: the flange here made every queued MoveL start with a
+            // jump of the tool length (and a path IK fault near the canopy).
+            let from = tool.tcp_iso(&joints);
             m.path = PathKind::Linear { from, to, seed_to };
             m.length = linear_length(&from, &to);
         }
@@ -101,7 +103,7 @@ pub(super) fn path_pose(m: &Motion, seed: &Joints6, tool: &Tool) -> Option<Joint
 pub(super) fn step(s: &mut State, dt: f64, cfg: &Fr5EmulatorConfig) {
     if s.motion.is_none() {
         let joints = s.joints;
-        s.motion = s.queue.pop_front().map(|m| starting_from(m, joints));
+        s.motion = s.queue.pop_front().map(|m| starting_from(m, joints, &cfg.tool));
     }
     let Some(mut m) = s.motion else { return };
     // The end of this motion's profile: short of its target when it blends into the next.
@@ -237,7 +239,10 @@ mod tests {
     use super::*;
 
     fn state_at(pose: &Pose6) -> State {
-        let joints = kinematics::inverse(pose, &[0.0, -90.0, 90.0, -90.0, -90.0, 0.0]).expect("reachable");
+        let tool = Fr5EmulatorConfig::default().tool;
+        let joints = tool
+            .inverse(pose, &[0.0, -90.0, 90.0, -90.0, -90.0, 0.0])
+            .expect("reachable");
         State {
             joints,
             enabled: true,
@@ -263,8 +268,9 @@ mod tests {
         m
     }
 
+    /// The TCP (the default config's tool), as on the wire.
     fn at(s: &State) -> [f64; 3] {
-        let p = kinematics::forward(&s.joints);
+        let p = Fr5EmulatorConfig::default().tool.tcp_pose(&s.joints);
         [p[0], p[1], p[2]]
     }
 
@@ -296,7 +302,7 @@ mod tests {
             let m = linear(&s, corner, 40.0);
             assert_eq!(queue_linear_move(&mut s, &cfg, &m), 0);
             if next_joint {
-                let to = kinematics::inverse(&end, &s.joints).expect("reachable");
+                let to = cfg.tool.inverse(&end, &s.joints).expect("reachable");
                 assert_eq!(queue_joint_move(&mut s, &cfg, to, 100.0), 0);
             } else {
                 let m = linear(&s, end, 0.0);
@@ -304,6 +310,9 @@ mod tests {
             }
             let path = run(&mut s, &cfg);
             assert_eq!(s.error, (0, 0));
+            // Continuous from where the TCP stood: no step longer than a 4 ms tick allows.
+            let longest = path.windows(2).map(|w| dist(&w[0], &w[1])).fold(0.0, f64::max);
+            assert!(longest < 5.0, "a jump of {longest} mm");
             // The corner is cut: the straight leg ends 40 mm short of it, and the next one cuts
             // across (a straight one passes 37 mm from it).
             let nearest = path
