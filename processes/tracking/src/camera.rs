@@ -69,6 +69,9 @@ pub fn deproject_pixel_mm(k: &Intrinsics, pixel_px: [f64; 2], depth_mm: f64) -> 
 
 /// The pixel a camera-frame point projects to (the inverse of [`deproject_pixel_mm`]); `None`
 /// behind the camera or for an unknown model.
+/// Points further off the optical axis than this (tan of the angle; 63 deg) do not project.
+pub const MAX_TAN_OFF_AXIS: f64 = 2.0;
+
 pub fn project_point_px(k: &Intrinsics, point_mm: [f64; 3]) -> Option<[f64; 2]> {
     // NaN depth fails this test too.
     if point_mm[2].partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater) {
@@ -76,6 +79,13 @@ pub fn project_point_px(k: &Intrinsics, point_mm: [f64; 3]) -> Option<[f64; 2]> 
     }
     let x = point_mm[0] / point_mm[2];
     let y = point_mm[1] / point_mm[2];
+    // Far outside the lens' field (the D435i's color camera sees about +-35 deg across) the
+    // distortion polynomial diverges and a pinhole sends a point beside the lens thousands of
+    // pixels out: such a point has no place in this image. Boxes carried there made whole
+    // track lists invalid while the camera passed close beside a junction.
+    if x.abs() > MAX_TAN_OFF_AXIS || y.abs() > MAX_TAN_OFF_AXIS {
+        return None;
+    }
     let (x, y) = match k.distortion_model()? {
         DistortionModel::None => (x, y),
         DistortionModel::BrownConrady => brown_conrady_apply(&k.coeffs, x, y),
@@ -162,6 +172,12 @@ pub(crate) mod tests {
         let mut k = d435i(DistortionModel::None, COEFFS);
         assert!(project_point_px(&k, [0.0, 0.0, -1.0]).is_none());
         assert!(project_point_px(&k, [0.0, 0.0, f64::NAN]).is_none());
+        // Beside the lens, 5 mm in front of it: outside any field of view.
+        assert!(project_point_px(&k, [-400.0, 0.0, 5.0]).is_none());
+        assert!(project_point_px(&k, [0.0, 300.0, 100.0]).is_none());
+        // The image corners still project.
+        let corner = deproject_pixel_mm(&k, [0.0, 0.0], 300.0).expect("model");
+        assert!(project_point_px(&k, corner).is_some());
         k.model = 9;
         assert!(deproject_pixel_mm(&k, [1.0, 1.0], 500.0).is_none());
     }

@@ -872,6 +872,19 @@ mod tests {
                 let c = v2.camera_T_base.apply(junction_base);
                 assert!((m.point_smoothed_camera_mm[2] as f64 - c[2]).abs() < 2.0);
                 let _ = project_point_px(&k, c);
+                // The camera passes just beside the junction (5 mm in front of the lens plane,
+                // 400 mm aside): the track keeps a box that a track list accepts.
+                let beside = Pose::looking_along_y(
+                    [junction_base[0] + 400.0, junction_base[1] - 5.0, junction_base[2]],
+                    0.0,
+                );
+                let v3 = CameraView::new(beside, k, [640, 480]);
+                t.step_in_view(&[], 1.0, Some(&depth2), Some(&v3)).expect("step");
+                let mut list = pepper_shared_types::TrackList::default();
+                for m in t.messages() {
+                    assert!(list.push(m));
+                }
+                assert_eq!(list.validate(), Ok(()));
             }
         }
     }
