@@ -238,6 +238,30 @@ impl Default for TrackList {
     }
 }
 
+impl Track {
+    /// What a track list's receiver checks of each entry (the publisher checks it too, so that
+    /// one bad track never costs the whole list).
+    pub fn validate(&self) -> Result<(), RejectReason> {
+        self.bbox.validate()?;
+        if TrackState::from_u32(self.state).is_none() || self.flags & !TRACK_FLAGS_KNOWN != 0 {
+            return Err(RejectReason::UnknownEnumValue);
+        }
+        let mut v = vec![self.confidence];
+        v.extend_from_slice(&self.center_filtered_px);
+        v.extend_from_slice(&self.point_raw_camera_mm);
+        v.extend_from_slice(&self.point_smoothed_camera_mm);
+        v.extend_from_slice(&self.point_base_mm);
+        v.push(self.point_confidence);
+        if !all_finite_f32(&v) {
+            return Err(RejectReason::NonFinite);
+        }
+        if !(0.0..=1.0).contains(&self.point_confidence) {
+            return Err(RejectReason::OutOfRange);
+        }
+        Ok(())
+    }
+}
+
 impl TrackList {
     pub fn as_slice(&self) -> &[Track] {
         &self.tracks[..(self.count as usize).min(MAX_TRACKS)]
@@ -263,22 +287,7 @@ impl TrackList {
             validate_transform(&self.base_T_camera)?;
         }
         for t in self.as_slice() {
-            t.bbox.validate()?;
-            if TrackState::from_u32(t.state).is_none() || t.flags & !TRACK_FLAGS_KNOWN != 0 {
-                return Err(RejectReason::UnknownEnumValue);
-            }
-            let mut v = vec![t.confidence];
-            v.extend_from_slice(&t.center_filtered_px);
-            v.extend_from_slice(&t.point_raw_camera_mm);
-            v.extend_from_slice(&t.point_smoothed_camera_mm);
-            v.extend_from_slice(&t.point_base_mm);
-            v.push(t.point_confidence);
-            if !all_finite_f32(&v) {
-                return Err(RejectReason::NonFinite);
-            }
-            if !(0.0..=1.0).contains(&t.point_confidence) {
-                return Err(RejectReason::OutOfRange);
-            }
+            t.validate()?;
         }
         Ok(())
     }

@@ -138,10 +138,11 @@ fn run(config: &pepper_config::Config) -> anyhow::Result<()> {
         ];
     }
     log::info!(
-        "termination requested: {} lists tracked, {} suspended (arm in motion), {} without depth",
+        "termination requested: {} lists tracked, {} suspended (arm in motion), {} without depth, {} invalid track(s) left out",
         stage.counters.lists_tracked,
         stage.counters.lists_suspended,
-        stage.counters.lists_without_depth
+        stage.counters.lists_without_depth,
+        stage.counters.tracks_invalid
     );
     Ok(())
 }

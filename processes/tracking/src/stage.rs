@@ -116,6 +116,9 @@ pub struct StageCounters {
     pub lists_without_depth: u64,
     /// Tracks left out of a list because it was full.
     pub tracks_truncated: u64,
+    /// Tracks left out because they would not validate (a box far outside the image, say):
+    /// the receiver would reject the whole list for one of them.
+    pub tracks_invalid: u64,
 }
 
 /// The tracker with the bookkeeping of a stream of detection lists.
@@ -207,6 +210,10 @@ impl TrackingStage {
             }
         }
         for t in self.tracker.messages() {
+            if t.validate().is_err() {
+                self.counters.tracks_invalid += 1;
+                continue;
+            }
             if !out.push(t) {
                 self.counters.tracks_truncated += (self.tracker.tracks().len() - MAX_TRACKS) as u64;
                 break;

@@ -545,6 +545,9 @@ impl Tracker {
     }
 }
 
+/// Points nearer the camera than this are not carried into a new view (mm).
+const MIN_CARRY_DEPTH_MM: f64 = 100.0;
+
 /// The camera moved from `prev` to `now`: moves every track with a base-frame point by the
 /// image motion of that point (and scales its box and velocity by the change of its depth),
 /// so the Kalman state keeps only the junction's own motion in the image.
@@ -557,6 +560,11 @@ fn carry_into_view(tracks: &mut [TrackEntry], prev: &CameraView, now: &CameraVie
         let (c_new, Some(px_new)) = now.project(p) else {
             continue;
         };
+        // Nearer than any depth camera sees (the D435i from about 100 mm): the box would grow
+        // without bound as the lens passes the junction; the track keeps what it had.
+        if c_new[2] < MIN_CARRY_DEPTH_MM {
+            continue;
+        }
         let (c_old, px_old) = prev.project(p);
         // The track's offset from its point's projection (sway, detector bias) carries over
         // while the point was in front of the old camera.
@@ -878,13 +886,19 @@ mod tests {
                     [junction_base[0] + 400.0, junction_base[1] - 5.0, junction_base[2]],
                     0.0,
                 );
-                let v3 = CameraView::new(beside, k, [640, 480]);
-                t.step_in_view(&[], 1.0, Some(&depth2), Some(&v3)).expect("step");
-                let mut list = pepper_shared_types::TrackList::default();
-                for m in t.messages() {
-                    assert!(list.push(m));
+                // And with the lens 1 mm in front of it, as the jaws close.
+                let ahead =
+                    Pose::looking_along_y([junction_base[0], junction_base[1] - 1.0, junction_base[2]], 0.0);
+                for pose in [beside, ahead] {
+                    let v3 = CameraView::new(pose, k, [640, 480]);
+                    t.step_in_view(&[], 1.0, Some(&depth2), Some(&v3)).expect("step");
+                    let mut list = pepper_shared_types::TrackList::default();
+                    for m in t.messages() {
+                        assert!(list.push(m));
+                    }
+                    assert_eq!(list.as_slice().len(), 1);
+                    assert_eq!(list.validate(), Ok(()));
                 }
-                assert_eq!(list.validate(), Ok(()));
             }
         }
     }

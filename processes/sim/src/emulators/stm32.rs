@@ -449,10 +449,6 @@ fn advance(sh: &Shared, s: &mut State, dt: f64) {
     }
     let Some(mut a) = s.act else { return };
     a.elapsed_s += dt;
-    if a.elapsed_s > a.nominal_s * cfg.stall_factor + 0.05 {
-        latch(s, fault::STALL);
-        return;
-    }
     if !s.faults.stalled {
         let w_speed = cfg.rod_speed_mm_s * cfg.max_width_mm / cfg.stroke_mm;
         let step = w_speed * dt;
@@ -480,6 +476,13 @@ fn advance(sh: &Shared, s: &mut State, dt: f64) {
         }
     }
     let reached = (s.width_mm - a.target_mm).abs() < 1e-9 && a.dwell_s <= 0.0;
+    // A stall is an actuator that has not arrived in time. Checked after this step's motion:
+    // checked before it, one late tick of a starved emulator thread (a large `dt`, the jaws
+    // then a step from home) read as a stall on a loaded machine.
+    if !reached && a.elapsed_s > a.nominal_s * cfg.stall_factor + 0.05 {
+        latch(s, fault::STALL);
+        return;
+    }
     if reached {
         s.act = None;
         if a.verb == Verb::Close && a.gripped {
@@ -500,5 +503,79 @@ fn advance(sh: &Shared, s: &mut State, dt: f64) {
         }
     } else {
         s.act = Some(a);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn state(cfg: &Stm32EmulatorConfig, stalled: bool) -> State {
+        State {
+            width_mm: cfg.max_width_mm,
+            state: BoardState::Closing,
+            fault_code: 0,
+            act: None,
+            holding: false,
+            faults: Stm32Faults {
+                stalled,
+                ..Stm32Faults::default()
+            },
+            received: Vec::new(),
+            out: Vec::new(),
+            last_host_frame: Instant::now(),
+        }
+    }
+
+    /// The board (its own state is not what `advance` is given) and the state to advance.
+    fn board(stalled: bool) -> (Shared, State) {
+        let cfg = Stm32EmulatorConfig {
+            watchdog_ms: 0,
+            ..Stm32EmulatorConfig::default()
+        };
+        let s = state(&cfg, stalled);
+        let sh = Shared {
+            state: Mutex::new(state(&cfg, stalled)),
+            cfg,
+            stop: AtomicBool::new(false),
+            started: Instant::now(),
+            hook: None,
+        };
+        (sh, s)
+    }
+
+    fn close(sh: &Shared, s: &mut State) {
+        let rod_mm = s.width_mm * sh.cfg.stroke_mm / sh.cfg.max_width_mm;
+        s.act = Some(Actuation {
+            verb: Verb::Close,
+            seq: 1,
+            target_mm: 0.0,
+            dwell_s: 0.0,
+            elapsed_s: 0.0,
+            nominal_s: rod_mm / sh.cfg.rod_speed_mm_s,
+            gripped: false,
+        });
+    }
+
+    #[test]
+    fn one_late_tick_finishes_the_motion_and_a_blocked_actuator_stalls() {
+        // A starved emulator thread: one tick of ten times the nominal time. The jaws get
+        // there in that tick; that is no stall.
+        let (sh, mut s) = board(false);
+        close(&sh, &mut s);
+        let nominal = s.act.map(|a| a.nominal_s).unwrap_or_default();
+        advance(&sh, &mut s, nominal * 10.0);
+        assert_eq!(s.fault_code, 0, "a late tick read as a stall");
+        assert!(s.act.is_none() && s.width_mm.abs() < 1e-9);
+        // An actuator that does not move stalls, in small ticks or in one late one.
+        for ticks in [1usize, 400] {
+            let (sh, mut s) = board(true);
+            close(&sh, &mut s);
+            let limit = nominal * sh.cfg.stall_factor + 0.05;
+            for _ in 0..ticks {
+                advance(&sh, &mut s, 1.1 * limit / ticks as f64);
+            }
+            assert_eq!(s.fault_code, fault::STALL, "{ticks} ticks");
+        }
     }
 }

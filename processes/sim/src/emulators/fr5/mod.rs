@@ -183,6 +183,29 @@ struct Shared {
     started: Instant,
 }
 
+impl State {
+    /// A controller standing at `joints`, no motion, no fault injected.
+    fn at(joints: Joints6, enabled: bool, speed_percent: f64) -> Self {
+        State {
+            joints,
+            enabled,
+            automatic: enabled,
+            speed_percent,
+            error: (0, 0),
+            motion: None,
+            queue: VecDeque::new(),
+            record: Vec::new(),
+            ik_unreachable: false,
+            stream_frozen: false,
+            corrupt_frames: 0,
+            powered_off: false,
+            frame_counter: 0,
+            stop_distances: Vec::new(),
+            stop_started_at_s: None,
+        }
+    }
+}
+
 impl Shared {
     fn lock(&self) -> MutexGuard<'_, State> {
         self.state.lock().unwrap_or_else(|p| p.into_inner())
@@ -273,23 +296,7 @@ impl Fr5Emulator {
         let enabled = cfg.start_enabled;
         let shared = Arc::new(Shared {
             cfg,
-            state: Mutex::new(State {
-                joints,
-                enabled,
-                automatic: enabled,
-                speed_percent: 100.0,
-                error: (0, 0),
-                motion: None,
-                queue: VecDeque::new(),
-                record: Vec::new(),
-                ik_unreachable: false,
-                stream_frozen: false,
-                corrupt_frames: 0,
-                powered_off: false,
-                frame_counter: 0,
-                stop_distances: Vec::new(),
-                stop_started_at_s: None,
-            }),
+            state: Mutex::new(State::at(joints, enabled, 100.0)),
             stop: AtomicBool::new(false),
             generation: AtomicU64::new(0),
             rpc_clients: AtomicUsize::new(0),

@@ -243,23 +243,7 @@ mod tests {
         let joints = tool
             .inverse(pose, &[0.0, -90.0, 90.0, -90.0, -90.0, 0.0])
             .expect("reachable");
-        State {
-            joints,
-            enabled: true,
-            automatic: true,
-            speed_percent: 50.0,
-            error: (0, 0),
-            motion: None,
-            queue: VecDeque::new(),
-            record: Vec::new(),
-            ik_unreachable: false,
-            stream_frozen: false,
-            corrupt_frames: 0,
-            powered_off: false,
-            frame_counter: 0,
-            stop_distances: Vec::new(),
-            stop_started_at_s: None,
-        }
+        State::at(joints, true, 50.0)
     }
 
     fn linear(s: &State, to: Pose6, blend_mm: f64) -> MoveL {
