@@ -439,7 +439,7 @@ fn a_missing_or_lost_hwio_server_holds_picking_and_the_lost_pick_is_settled_from
         )
         .expect("journal");
     planning.wait_for("the lost pick settled", GENEROUS, |l| {
-        l.contains(&format!("pick {:#x} ", req.request_id))
+        l.contains(&format!("pick {} ", pepper_shared_types::PickId(req.request_id)))
             && l.contains(&format!("aborted ({CAME_HOME_EMPTY})"))
     });
     planning.wait_for_text("the missing server line", "no hwio pick server");
