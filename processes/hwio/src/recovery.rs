@@ -77,6 +77,23 @@ impl Found {
     }
 }
 
+/// The tool is on the approach line (and so among the leaves) within this much of it, mm.
+const BACK_OUT_MAX_OFF_LINE_MM: f64 = 40.0;
+
+/// Distance of `p` from the segment `a`-`b` (positions only), mm.
+fn dist_to_segment(p: &Pose6, a: &Pose6, b: &Pose6) -> f64 {
+    let d = [b[0] - a[0], b[1] - a[1], b[2] - a[2]];
+    let w = [p[0] - a[0], p[1] - a[1], p[2] - a[2]];
+    let len2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2];
+    let t = if len2 > 0.0 {
+        ((w[0] * d[0] + w[1] * d[1] + w[2] * d[2]) / len2).clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    let q = [a[0] + t * d[0], a[1] + t * d[1], a[2] + t * d[2]];
+    ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2)).sqrt()
+}
+
 /// Phases in which the tool is among the leaves: the way out is back along the approach axis.
 pub fn phase_in_canopy(p: Option<PickPhase>) -> bool {
     matches!(
@@ -185,7 +202,12 @@ pub fn recover(
         }
     }
     if phase_in_canopy(phase) {
-        if let Some(p) = plan {
+        // Only where the arm still stands on the approach line: the retreat blends into the move
+        // to the basket, so a pick stopped "in retreat" may have its tool well past P already,
+        // where a straight line back to P runs through the arm's inner limit.
+        if let Some(p) =
+            plan.filter(|p| dist_to_segment(&found.pose, &p.approach, &p.grip) <= BACK_OUT_MAX_OFF_LINE_MM)
+        {
             log::info!("recovery: backing out along the approach axis to P");
             on_step(CycleStep::Phase(PickPhase::Retreat));
             go(geometry, s, arm, true, &p.approach, "back to P", abort)?;
@@ -405,6 +427,27 @@ mod tests {
         assert_eq!(arm.prepared, vec![15.0], "the recovery speed");
         assert_eq!(jaws.log, vec!["release"]);
         assert!(steps.contains(&CycleStep::Jaws { holding: false }));
+    }
+
+    #[test]
+    fn a_pick_stopped_in_a_blended_retreat_past_p_goes_to_the_basket_without_backing_out() {
+        let g = geometry();
+        let plan = g.plan(TARGET).unwrap();
+        // The retreat handed over to the move to the basket: the tool is near the basket,
+        // the journal still says retreat.
+        let mut at = g.unload_pose();
+        at[0] += 40.0;
+        at[1] += 15.0;
+        let i = interrupted(PickPhase::Retreat, true, false);
+        let (r, arm, _, _) = run(at, BoardState::Holding, true, Some(&i));
+        assert!(r.unwrap().deposited);
+        assert!(
+            arm.moves.iter().all(|(linear, _)| !linear),
+            "no straight back-out: {:?}",
+            arm.moves
+        );
+        assert_eq!(arm.moves.len(), 2, "the unload point, then home");
+        assert!(dist(&arm.moves[1].1, &plan.home) < 1e-9);
     }
 
     #[test]
