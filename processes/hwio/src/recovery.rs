@@ -90,8 +90,9 @@ fn dist_to_segment(p: &Pose6, a: &Pose6, b: &Pose6) -> f64 {
     } else {
         0.0
     };
-    let q = [a[0] + t * d[0], a[1] + t * d[1], a[2] + t * d[2]];
-    ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2)).sqrt()
+    // The nearest point of the segment; `dist` reads positions only.
+    let q = [a[0] + t * d[0], a[1] + t * d[1], a[2] + t * d[2], 0.0, 0.0, 0.0];
+    dist(p, &q)
 }
 
 /// Phases in which the tool is among the leaves: the way out is back along the approach axis.
