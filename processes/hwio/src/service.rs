@@ -30,7 +30,7 @@ use pepper_shared_types::{
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, AtomicI32, AtomicU32, AtomicU64, Ordering};
 use std::sync::mpsc::{channel, Receiver, RecvTimeoutError, Sender};
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 type Serial = EffectorLink<Box<dyn serialport::SerialPort>>;
@@ -125,11 +125,34 @@ struct Status {
     connected: AtomicBool,
     effector_ok: AtomicBool,
     moving: AtomicBool,
+    /// When the controller last reported a motion done (or stopped).
+    motion_ended: Mutex<Option<Instant>>,
 }
+
+/// A state-stream sample counts as the arm at rest only when received this long after the
+/// controller reported the motion done: the sample read first may have left the controller
+/// while the arm still moved (in flight, or queued behind a busy reader). Two frames at the
+/// FR5's 8 ms stream period.
+pub const MOTION_END_SETTLE: Duration = Duration::from_millis(20);
 
 impl Status {
     fn set_phase(&self, p: PickPhase) {
         self.phase.store(p as u32, Ordering::SeqCst);
+    }
+
+    fn motion_ended_now(&self) {
+        self.moving.store(false, Ordering::SeqCst);
+        *self.motion_ended.lock().unwrap_or_else(|p| p.into_inner()) = Some(Instant::now());
+    }
+
+    /// Whether a pose received at `received` may be from a moving arm: the worker is moving
+    /// it, or the sample is from before the motion's end had settled into the stream.
+    fn moving_at(&self, received: Option<Instant>) -> bool {
+        if self.moving.load(Ordering::SeqCst) {
+            return true;
+        }
+        let ended = *self.motion_ended.lock().unwrap_or_else(|p| p.into_inner());
+        matches!((received, ended), (Some(r), Some(e)) if r < e + MOTION_END_SETTLE)
     }
 }
 
@@ -322,7 +345,7 @@ impl Hwio {
         };
         let mut flags = 0;
         for (on, f) in [
-            (st.moving.load(Ordering::SeqCst), ARM_FLAG_MOVING),
+            (st.moving_at(sample.map(|s| s.received)), ARM_FLAG_MOVING),
             (main != 0 || sub != 0, ARM_FLAG_FAULTED),
             (st.connected.load(Ordering::SeqCst), ARM_FLAG_CONNECTED),
             (fresh, ARM_FLAG_STREAM_FRESH),
@@ -449,7 +472,7 @@ impl ArmPort for Observed<'_> {
     }
     fn wait_done(&mut self, timeout: Duration, abort: &AtomicBool) -> Result<MotionEnd, Fr5Error> {
         let r = ArmPort::wait_done(self.arm, timeout, abort);
-        self.status.moving.store(false, Ordering::SeqCst);
+        self.status.motion_ended_now();
         self.note(r)
     }
     fn tcp_pose(&mut self) -> Result<Pose6, Fr5Error> {
@@ -458,7 +481,7 @@ impl ArmPort for Observed<'_> {
     }
     fn stop(&mut self) -> Result<(), Fr5Error> {
         let r = ArmPort::stop(self.arm);
-        self.status.moving.store(false, Ordering::SeqCst);
+        self.status.motion_ended_now();
         self.note(r)
     }
 }
@@ -1073,5 +1096,28 @@ mod tests {
         assert_eq!((r.request_id, r.track_id), (5, 6));
         assert_eq!(r.outcome, PickOutcome::Refused as u32);
         assert!(r.validate().is_ok());
+    }
+
+    #[test]
+    fn a_stream_pose_from_before_the_motion_settled_counts_as_moving() {
+        let st = Status::default();
+        let before = Instant::now();
+        // Never moved: any pose is at rest.
+        assert!(!st.moving_at(Some(before)));
+        st.moving.store(true, Ordering::SeqCst);
+        assert!(st.moving_at(Some(before)), "the worker is moving the arm");
+        st.motion_ended_now();
+        let ended = Instant::now();
+        assert!(st.moving_at(Some(before)), "a sample from before the end");
+        assert!(
+            st.moving_at(Some(ended)),
+            "a sample possibly in flight at the end"
+        );
+        assert!(
+            !st.moving_at(Some(ended + MOTION_END_SETTLE)),
+            "a sample after the settle"
+        );
+        // No sample at all: the stream's freshness says so, not the moving flag.
+        assert!(!st.moving_at(None));
     }
 }
