@@ -25,7 +25,7 @@ pub enum FieldLayout {
     Free,
 }
 
-/// Contact physics of a pick (processes/sim/src/emulators/harvest.rs): the end-effector's
+/// Contact physics of a pick (processes/sim/src/emulators/harvest/): the end-effector's
 /// dimensions and the plant's physical tolerances. The same for every occlusion level: what a
 /// pick does to the plant follows from where the solids go (docs/sim.md, "Contact physics").
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
