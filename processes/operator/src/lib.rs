@@ -7,8 +7,10 @@
 //! The page is the least trusted code of the robot (it faces the network), so it runs in its
 //! own process, supervised and restarted like the others, and never in the supervisor.
 
+pub mod encode;
 pub mod history;
 pub mod http;
+pub mod relay;
 pub mod render;
 pub mod server;
 pub mod state;

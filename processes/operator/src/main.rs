@@ -11,23 +11,22 @@
 
 use clap::Parser;
 use pepper_config::{Config, StageArgs};
+use pepper_operator::encode::{encode_loop, EncodeJob};
 use pepper_operator::history::History;
+use pepper_operator::relay::{collect_replies, forward_actions, InFlight};
 use pepper_operator::render;
-use pepper_operator::server::{accept_loop, ActionCall, ActionError, Image, Shared, ACTION_TIMEOUT};
+use pepper_operator::server::{accept_loop, Shared};
 use pepper_operator::state::{look_of, read_harvest, state_json, Inputs};
-use pepper_shared_types::ipc::{
-    create_node, FrameSubscriber, MessageSubscriber, PendingRequest, RequestClient,
-};
+use pepper_shared_types::ipc::{create_node, FrameSubscriber, MessageSubscriber, RequestClient};
 use pepper_shared_types::stage::{run_stage, StageRuntime};
 use pepper_shared_types::time::monotonic_ns;
 use pepper_shared_types::{
     ArmState, DetectionList, FrameView, OperatorReply, OperatorRequest, SafetyCommand, StageId, StageStats,
     SupervisorStatus, TrackList,
 };
-use serde_json::json;
 use std::net::TcpListener;
 use std::sync::atomic::Ordering;
-use std::sync::mpsc::{channel, Receiver, Sender};
+use std::sync::mpsc::channel;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
@@ -39,8 +38,6 @@ const STATE_PERIOD: Duration = Duration::from_millis(250);
 const HISTORY_PERIOD: Duration = Duration::from_secs(2);
 /// How often the harvest log is read.
 const LOG_PERIOD: Duration = Duration::from_secs(1);
-/// JPEG quality of the live images.
-const JPEG_QUALITY: u8 = 75;
 /// A page that cannot bind its address tries again this often (the rest keeps running).
 const BIND_RETRY: Duration = Duration::from_secs(5);
 
@@ -93,13 +90,6 @@ fn serve(address: String, shared: Arc<Shared>) {
 }
 
 /// A button press sent to the supervisor, waiting for its reply.
-struct InFlight {
-    pending: PendingRequest<OperatorRequest, OperatorReply>,
-    request_id: u64,
-    reply: Sender<Result<serde_json::Value, ActionError>>,
-    deadline: Instant,
-}
-
 fn run(config: &Config) -> anyhow::Result<()> {
     let op = &config.operator;
     let ns = &config.ipc.namespace;
@@ -276,44 +266,6 @@ fn run(config: &Config) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// An image pair to encode.
-struct EncodeJob {
-    color: render::Rgb,
-    depth: render::Rgb,
-    sequence: u64,
-    capture_time_ns: u64,
-    started: Instant,
-}
-
-/// Encodes image pairs into the shared JPEGs until the channel closes.
-fn encode_loop(jobs: &Receiver<EncodeJob>, shared: &Shared, latency_ns: &std::sync::atomic::AtomicU64) {
-    while let Ok(job) = jobs.recv() {
-        match (job.color.to_jpeg(JPEG_QUALITY), job.depth.to_jpeg(JPEG_QUALITY)) {
-            (Ok(c), Ok(d)) => {
-                if let Ok(mut l) = shared.live.lock() {
-                    l.color = Some(Image {
-                        jpeg: Arc::new(c),
-                        frame_sequence: job.sequence,
-                    });
-                    l.depth = Some(Image {
-                        jpeg: Arc::new(d),
-                        frame_sequence: job.sequence,
-                    });
-                }
-                shared.images_encoded.fetch_add(1, Ordering::Relaxed);
-                shared
-                    .encode_us_last
-                    .store(job.started.elapsed().as_micros() as u64, Ordering::Relaxed);
-                latency_ns.store(
-                    monotonic_ns().saturating_sub(job.capture_time_ns),
-                    Ordering::Relaxed,
-                );
-            }
-            (Err(e), _) | (_, Err(e)) => log::warn!("operator page: JPEG encoding failed: {e}"),
-        }
-    }
-}
-
 /// Drains a subscriber, keeping the newest valid message.
 fn newest<T: pepper_shared_types::ipc::Message>(
     sub: &MessageSubscriber<T>,
@@ -326,81 +278,4 @@ fn newest<T: pepper_shared_types::ipc::Message>(
         }
     }
     last
-}
-
-/// Sends each button press to the supervisor; a press that cannot be sent is answered at once.
-fn forward_actions(
-    actions: &Receiver<ActionCall>,
-    control: Option<&RequestClient<OperatorRequest, OperatorReply>>,
-    in_flight: &mut Vec<InFlight>,
-    next_request: &mut u64,
-    now: Instant,
-) {
-    while let Ok(call) = actions.try_recv() {
-        let Some(client) = control else {
-            let _ = call
-                .reply
-                .send(Err(ActionError::Refused("the page is read-only".into())));
-            continue;
-        };
-        if client.server_count() == 0 {
-            let _ = call.reply.send(Err(ActionError::Unavailable(
-                "the supervisor is not answering".into(),
-            )));
-            continue;
-        }
-        *next_request += 1;
-        let req = OperatorRequest::new(call.action, *next_request, monotonic_ns());
-        match client.send(&req) {
-            Ok(pending) => {
-                log::info!("operator page: {} sent to the supervisor", call.action.name());
-                in_flight.push(InFlight {
-                    pending,
-                    request_id: *next_request,
-                    reply: call.reply,
-                    deadline: now + ACTION_TIMEOUT,
-                });
-            }
-            // Too many presses in flight (the service bounds them) or no link.
-            Err(e) => {
-                let _ = call
-                    .reply
-                    .send(Err(ActionError::Unavailable(format!("not sent: {e}"))));
-            }
-        }
-    }
-}
-
-/// Hands the supervisor's replies to the waiting HTTP threads; drops those past their deadline.
-fn collect_replies(
-    control: Option<&RequestClient<OperatorRequest, OperatorReply>>,
-    in_flight: &mut Vec<InFlight>,
-    now: Instant,
-) {
-    let Some(client) = control else { return };
-    in_flight.retain(|f| match client.receive(&f.pending) {
-        Ok(Some(r)) => {
-            let answer = match r.validate() {
-                Ok(_) if r.request_id != f.request_id => {
-                    Err(ActionError::Unavailable("a reply to another request".into()))
-                }
-                Ok(mode) if r.accepted == 1 => Ok(json!({"ok": true, "mode": mode.name()})),
-                Ok(_) => Err(ActionError::Refused(r.reason_text())),
-                Err(e) => Err(ActionError::Unavailable(format!("malformed reply: {e:?}"))),
-            };
-            let _ = f.reply.send(answer);
-            false
-        }
-        Ok(None) if now < f.deadline => true,
-        Ok(None) => {
-            let _ = f.reply.send(Err(ActionError::Unavailable(
-                "no answer from the supervisor".into(),
-            )));
-            false
-        }
-        Err(e) => {
-            let _ = f.reply.send(Err(ActionError::Unavailable(e.to_string())));
-            false
-        }
-    });
 }
