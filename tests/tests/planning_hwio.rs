@@ -120,6 +120,13 @@ impl Setup {
         p
     }
 
+    /// hwio's pick journal, where the config puts it.
+    fn journal(&self) -> std::path::PathBuf {
+        pepper_config::load(&self.config)
+            .expect("config")
+            .pick_journal_path()
+    }
+
     fn finish(self) {
         self.stop.store(true, Ordering::Relaxed);
         self.publisher.join().expect("publisher");
@@ -262,9 +269,7 @@ fn assert_count_matches_the_field(setup: &Setup) -> Vec<pepper_planning::harvest
 #[test]
 fn a_planning_killed_before_it_commits_finds_the_success_in_hwios_journal() {
     let setup = Setup::start("planhwioplankill");
-    let journal = pepper_config::load(&setup.config)
-        .expect("config")
-        .pick_journal_path();
+    let journal = setup.journal();
     let mut hwio = setup.spawn("pepper-hwio", "ready for picks");
     let mut planning = setup.spawn("pepper-planning", "new run 1");
     let id = wait_for_a_held_fruit(&journal);
@@ -319,9 +324,7 @@ fn a_planning_killed_before_it_commits_finds_the_success_in_hwios_journal() {
 #[test]
 fn a_sigkilled_hwio_with_a_fruit_in_the_jaws_is_finished_by_the_next_hwio() {
     let setup = Setup::start("planhwiokill");
-    let journal = pepper_config::load(&setup.config)
-        .expect("config")
-        .pick_journal_path();
+    let journal = setup.journal();
     let mut hwio = setup.spawn("pepper-hwio", "ready for picks");
     let mut planning = setup.spawn("pepper-planning", "new run 1");
     let id = wait_for_a_held_fruit(&journal);

@@ -100,6 +100,56 @@ fn real_hardware() -> (Controller, pepper_sim::emulators::Stm32Emulator) {
     (ctl, start_board(Default::default()))
 }
 
+/// Both emulators and a config for them in a directory and namespace of this test's own, the
+/// harvest log beside it, the call timeout `arm.call_timeout_ms = 2000`.
+struct HardwareRig {
+    ctl: Controller,
+    board: pepper_sim::emulators::Stm32Emulator,
+    ns: String,
+    cfg: PathBuf,
+}
+
+impl HardwareRig {
+    fn start(test: &str) -> Self {
+        let (ctl, board) = real_hardware();
+        let ns = unique_namespace(test);
+        let dir = fresh_temp_dir(test);
+        let toml = hardware_config(
+            &ns,
+            (ctl.rpc_port(), ctl.state_port()),
+            board.device_path(),
+            &format!("call_timeout_ms = {}", CALL_TIMEOUT.as_millis()),
+            &dir.join("harvest.sqlite"),
+        );
+        let cfg = write_config_in(&dir, &toml);
+        Self { ctl, board, ns, cfg }
+    }
+}
+
+/// This test playing planning's part: a pick client and the arm states.
+struct PlanningPart {
+    _node: iceoryx2::prelude::Node<pepper_shared_types::ipc::Svc>,
+    client: pepper_shared_types::ipc::RequestClient<
+        pepper_shared_types::PickRequest,
+        pepper_shared_types::PickResult,
+    >,
+    arm: pepper_shared_types::ipc::MessageSubscriber<pepper_shared_types::ArmState>,
+}
+
+impl PlanningPart {
+    fn new(ns: &str, node_name: &str) -> Self {
+        use pepper_shared_types::ipc::{create_named_node, MessageSubscriber, RequestClient};
+        let node = create_named_node(node_name).expect("node");
+        let client = RequestClient::new(&node, &pepper_shared_types::pick(ns)).expect("pick client");
+        let arm = MessageSubscriber::new(&node, &pepper_shared_types::arm_state(ns)).expect("arm");
+        Self {
+            _node: node,
+            client,
+            arm,
+        }
+    }
+}
+
 fn wait_resumed(run: &mut Spawned) {
     run.wait_for_text("resume", "every stage healthy again: Resume");
 }
@@ -225,19 +275,9 @@ fn stage_deaths_and_hangs_stop_the_arm_at_the_controller_then_resume() {
 /// end-effector), and a probe death in the middle of a pick this test asked for aborts the pick.
 #[test]
 fn real_hwio_stops_the_arm_and_the_supervisor_stops_it_when_hwio_dies() {
-    use pepper_shared_types::ipc::{create_named_node, MessageSubscriber, RequestClient};
-    use pepper_shared_types::{ArmState, PickOutcome, PickPhase, PickRequest, PickResult};
-    let (ctl, board) = real_hardware();
-    let ns = unique_namespace("realhwio");
-    let dir = fresh_temp_dir("realhwio");
-    let toml = hardware_config(
-        &ns,
-        (ctl.rpc_port(), ctl.state_port()),
-        board.device_path(),
-        "call_timeout_ms = 2000",
-        &dir.join("harvest.sqlite"),
-    );
-    let mut run = Spawned::pepper_run(&write_config_in(&dir, &toml));
+    use pepper_shared_types::{PickOutcome, PickPhase, PickRequest};
+    let HardwareRig { ctl, board, ns, cfg } = HardwareRig::start("realhwio");
+    let mut run = Spawned::pepper_run(&cfg);
     run.wait_until_healthy(3);
     run.seen_or_wait_for("hwio ready", "ready for picks");
     let mut via_hwio = Vec::new();
@@ -269,10 +309,9 @@ fn real_hwio_stops_the_arm_and_the_supervisor_stops_it_when_hwio_dies() {
     }
 
     // A pick of our own (we play planning's part), and the probe dies in the middle of it.
-    let node = create_named_node("safestatetest").expect("node");
-    let client = RequestClient::<PickRequest, PickResult>::new(&node, &pepper_shared_types::pick(&ns))
-        .expect("pick client");
-    let arm = MessageSubscriber::<ArmState>::new(&node, &pepper_shared_types::arm_state(&ns)).expect("arm");
+    let PlanningPart {
+        _node, client, arm, ..
+    } = PlanningPart::new(&ns, "safestatetest");
     let request = PickRequest {
         requested_time_ns: pepper_shared_types::time::monotonic_ns(),
         ..pick_request(0xfeed_0001, 1, FRUIT_A)
@@ -409,19 +448,13 @@ fn hardware_that_disappears_and_returns_is_survived() {
 #[test]
 fn a_sigkilled_supervisor_has_the_arm_stopped_and_the_next_start_brings_it_home() {
     use pepper_hwio::journal::JournalView;
-    use pepper_shared_types::ipc::{create_named_node, MessageSubscriber, RequestClient};
-    use pepper_shared_types::{ArmState, PickRequest, PickResult, ARM_FLAG_MOVING};
-    let (ctl, board) = real_hardware();
-    let ns = unique_namespace("supkill");
-    let dir = fresh_temp_dir("supkill");
-    let toml = hardware_config(
-        &ns,
-        (ctl.rpc_port(), ctl.state_port()),
-        board.device_path(),
-        "call_timeout_ms = 2000",
-        &dir.join("harvest.sqlite"),
-    );
-    let cfg = write_config_in(&dir, &toml);
+    use pepper_shared_types::{PickRequest, ARM_FLAG_MOVING};
+    let HardwareRig {
+        ctl,
+        board: _board,
+        ns,
+        cfg,
+    } = HardwareRig::start("supkill");
     let journal = pepper_config::load(&cfg).expect("config").pick_journal_path();
     let mut stops = Vec::new();
     for round in 0..2 {
@@ -436,11 +469,9 @@ fn a_sigkilled_supervisor_has_the_arm_stopped_and_the_next_start_brings_it_home(
         }
         let hwio_pid = run.latest_pid("hwio");
         // We play planning's part: one pick, and the supervisor dies while the arm moves.
-        let node = create_named_node(&format!("supkilltest{round}")).expect("node");
-        let client = RequestClient::<PickRequest, PickResult>::new(&node, &pepper_shared_types::pick(&ns))
-            .expect("pick client");
-        let arm =
-            MessageSubscriber::<ArmState>::new(&node, &pepper_shared_types::arm_state(&ns)).expect("arm");
+        let PlanningPart {
+            _node, client, arm, ..
+        } = PlanningPart::new(&ns, &format!("supkilltest{round}"));
         let request = PickRequest {
             requested_time_ns: pepper_shared_types::time::monotonic_ns(),
             ..pick_request(0xdead_0001 + round, 1, FRUIT_A)
@@ -507,19 +538,13 @@ fn a_sigkilled_supervisor_has_the_arm_stopped_and_the_next_start_brings_it_home(
 /// default) and the hang verdicts that no SIGSTOP caused; asserts only a generous bound.
 #[test]
 fn hangs_of_hwio_and_planning_mid_motion_stop_the_arm_within_the_motion_deadline() {
-    use pepper_shared_types::ipc::{create_named_node, MessageSubscriber, RequestClient};
-    use pepper_shared_types::{ArmState, PickRequest, PickResult, ARM_FLAG_MOVING};
-    let (ctl, board) = real_hardware();
-    let ns = unique_namespace("hangstop");
-    let dir = fresh_temp_dir("hangstop");
-    let toml = hardware_config(
-        &ns,
-        (ctl.rpc_port(), ctl.state_port()),
-        board.device_path(),
-        "call_timeout_ms = 2000",
-        &dir.join("harvest.sqlite"),
-    );
-    let cfg = write_config_in(&dir, &toml);
+    use pepper_shared_types::{PickRequest, ARM_FLAG_MOVING};
+    let HardwareRig {
+        ctl,
+        board: _board,
+        ns,
+        cfg,
+    } = HardwareRig::start("hangstop");
     let loaded = pepper_config::load(&cfg).expect("config");
     assert_eq!(
         loaded.supervisor.heartbeat_deadline_ms_of("hwio"),
@@ -533,10 +558,9 @@ fn hangs_of_hwio_and_planning_mid_motion_stop_the_arm_within_the_motion_deadline
     let mut run = Spawned::pepper_run(&cfg);
     run.wait_until_healthy(3);
     run.seen_or_wait_for("hwio ready", "ready for picks");
-    let node = create_named_node("hangstoptest").expect("node");
-    let client = RequestClient::<PickRequest, PickResult>::new(&node, &pepper_shared_types::pick(&ns))
-        .expect("pick client");
-    let arm = MessageSubscriber::<ArmState>::new(&node, &pepper_shared_types::arm_state(&ns)).expect("arm");
+    let PlanningPart {
+        _node, client, arm, ..
+    } = PlanningPart::new(&ns, "hangstoptest");
     let mut figures: Vec<(&str, Vec<Duration>)> = vec![("planning", Vec::new()), ("hwio", Vec::new())];
     let mut request_id = 0x4a46_0000_u64;
     for _ in 0..rounds() {
