@@ -96,6 +96,11 @@ impl PlanningSession {
         }
     }
 
+    /// Why each track entry rejected since the last call was.
+    pub fn take_rejected_tracks(&mut self) -> Vec<pepper_shared_types::RejectReason> {
+        self.planner.take_rejected_tracks()
+    }
+
     /// Targets found out of reach since the last call (each is frozen in the log already).
     pub fn take_unreachable(&mut self) -> Vec<UnreachableTarget> {
         std::mem::take(&mut self.unreachable)

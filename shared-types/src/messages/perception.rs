@@ -274,7 +274,18 @@ impl TrackList {
         true
     }
 
+    /// The list and every entry.
     pub fn validate(&self) -> Result<(), RejectReason> {
+        self.validate_header()?;
+        for t in self.as_slice() {
+            t.validate()?;
+        }
+        Ok(())
+    }
+
+    /// The list without its entries (format, count, camera pose): a receiver that can use the
+    /// good entries of a list checks each entry itself ([`Track::validate`]).
+    pub fn validate_header(&self) -> Result<(), RejectReason> {
         if self.format_version != FORMAT_VERSION {
             return Err(RejectReason::WrongFormatVersion);
         }
@@ -283,9 +294,6 @@ impl TrackList {
         }
         if self.frame_flags & crate::FRAME_FLAG_POSE_VALID != 0 {
             validate_transform(&self.base_T_camera)?;
-        }
-        for t in self.as_slice() {
-            t.validate()?;
         }
         Ok(())
     }

@@ -290,7 +290,14 @@ impl<P> PlanningDriver<P> {
         if self.session.planner().state() == PlannerState::Idle && !self.server_ready(link, now_ns) {
             return Ok(());
         }
-        let step = match self.session.on_track_list(list, now_ns) {
+        let step = self.session.on_track_list(list, now_ns);
+        for reason in self.session.take_rejected_tracks() {
+            self.events.push(DriverEvent::Rejected {
+                what: "track",
+                reason,
+            });
+        }
+        let step = match step {
             Ok(s) => s,
             Err(e) => return self.input_error(e),
         };

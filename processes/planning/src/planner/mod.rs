@@ -159,6 +159,9 @@ pub struct PlannerCounters {
     /// Indexed like [`IgnoreReason::ALL`].
     pub lists_ignored: [u64; 7],
     pub rejected: u64,
+    /// Entries of otherwise valid track lists that failed [`pepper_shared_types::Track::validate`]
+    /// (skipped; the rest of the list was used).
+    pub tracks_rejected: u64,
     pub picks_requested: u64,
     pub inherited_freezes: u64,
     /// Targets frozen as out of the arm's reach.
@@ -191,6 +194,8 @@ pub struct Planner {
     /// Frames captured before this are not used (set when an outcome is committed).
     frames_after_ns: u64,
     counters: PlannerCounters,
+    /// Why each entry rejected since the last [`Planner::take_rejected_tracks`] was.
+    rejected_tracks: Vec<RejectReason>,
 }
 
 impl Planner {
@@ -218,7 +223,14 @@ impl Planner {
             ready_since_ns: None,
             frames_after_ns: 0,
             counters: PlannerCounters::default(),
+            rejected_tracks: Vec::new(),
         }
+    }
+
+    /// The reasons of the track entries rejected since the last call (for the stage's reject
+    /// counters).
+    pub fn take_rejected_tracks(&mut self) -> Vec<RejectReason> {
+        std::mem::take(&mut self.rejected_tracks)
     }
 
     pub fn state(&self) -> PlannerState {
@@ -338,12 +350,20 @@ impl Planner {
 
     /// Feeds one track list; `now_ns` is CLOCK_MONOTONIC.
     pub fn on_track_list(&mut self, list: &TrackList, now_ns: u64) -> Result<TrackReport, PlannerError> {
-        if let Err(reason) = list.validate() {
+        if let Err(reason) = list.validate_header() {
             self.counters.rejected += 1;
             return Err(PlannerError::Rejected {
                 what: "track list",
                 reason,
             });
+        }
+        // A bad entry costs itself only: the other fruit of the list are still picked (a list
+        // refused whole for one entry that stays bad would stall the harvest).
+        for t in list.as_slice() {
+            if let Err(reason) = t.validate() {
+                self.counters.tracks_rejected += 1;
+                self.rejected_tracks.push(reason);
+            }
         }
         match self.state {
             PlannerState::Complete => return Ok(self.ignore(IgnoreReason::Complete)),
@@ -895,6 +915,23 @@ mod tests {
             .planner
             .on_pick_result(&pick_result(&p.request, PickOutcome::Success, ""), h.now_ns)
             .is_err());
+    }
+
+    #[test]
+    fn a_bad_entry_costs_itself_only_and_the_good_fruit_is_still_picked() {
+        let mut h = Harness::new(settings());
+        // Nearer than the good one: depth first would pick it if it counted.
+        let mut bad = track(2, [30.0, -40.0, 300.0], true);
+        bad.point_smoothed_camera_mm[0] = f32::NAN;
+        let r = h.frame(&[bad, track(1, [30.0, -40.0, 420.0], true)]);
+        match r.verdict {
+            TrackVerdict::Pick(plan) => assert_eq!(plan.request.track_id, 1, "the good entry"),
+            v => panic!("no pick of the good entry: {v:?}"),
+        }
+        assert_eq!(h.planner.counters().tracks_rejected, 1);
+        assert_eq!(h.planner.counters().rejected, 0, "the list itself was fine");
+        assert_eq!(h.planner.take_rejected_tracks(), vec![RejectReason::NonFinite]);
+        assert!(h.planner.take_rejected_tracks().is_empty());
     }
 
     #[test]

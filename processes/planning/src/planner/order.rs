@@ -80,6 +80,10 @@ impl Planner {
         let mut unreachable = 0u32;
         let mut confirming = 0u32;
         for t in list.as_slice() {
+            // Rejected entries were counted by `on_track_list`.
+            if t.validate().is_err() {
+                continue;
+            }
             if t.flags & TRACK_FLAG_HAS_SMOOTHED_POINT == 0 || t.state != TrackState::Tracked as u32 {
                 continue;
             }
