@@ -133,10 +133,11 @@ struct Status {
 }
 
 /// A state-stream sample counts as the arm at rest only when received this long after the
-/// controller reported the motion done: the sample read first may have left the controller
-/// while the arm still moved (in flight, or queued behind a busy reader). Two frames at the
-/// FR5's 8 ms stream period.
-pub const MOTION_END_SETTLE: Duration = Duration::from_millis(20);
+/// controller reported the motion done: one received sooner may have left the controller while
+/// the arm still moved (in flight, or queued behind a reader thread a loaded machine starved).
+/// Whatever the stream's period (about 100 ms on the FR5, 20 ms from the emulator), a sample
+/// received later left the controller after the arm stopped, unless delayed by more than this.
+pub const MOTION_END_SETTLE: Duration = Duration::from_millis(50);
 
 impl Status {
     fn set_phase(&self, p: PickPhase) {
