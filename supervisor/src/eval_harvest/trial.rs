@@ -47,8 +47,8 @@ pub struct Trial {
 }
 
 fn free_port() -> anyhow::Result<i64> {
-    let l = std::net::TcpListener::bind("127.0.0.1:0").context("finding a free loopback port")?;
-    Ok(i64::from(l.local_addr()?.port()))
+    let port = pepper_sim::emulators::free_loopback_port().context("finding a free loopback port")?;
+    Ok(i64::from(port))
 }
 
 fn set(cfg: &mut toml::Table, section: &str, key: &str, v: toml::Value) -> anyhow::Result<()> {

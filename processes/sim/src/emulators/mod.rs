@@ -4,6 +4,7 @@
 
 pub mod fr5;
 pub mod harvest;
+pub mod ports;
 pub mod rig;
 pub mod stm32;
 
@@ -15,5 +16,6 @@ pub use harvest::{
     DropCause, FieldModel, HarvestJaws, HarvestPhysics, HarvestPhysicsConfig, InMemoryField, Junction,
     PhysicsEvent, PickStage,
 };
+pub use ports::free_loopback_port;
 pub use rig::{EmulatorRig, RigError};
 pub use stm32::{JawHook, Stm32Emulator, Stm32EmulatorConfig, Stm32Faults};
