@@ -121,6 +121,10 @@ impl StepTimes {
     }
 }
 
+/// Most classes a detection model may have (ultralytics' largest pretrained set, Open Images V7,
+/// has 601).
+pub const MAX_CLASSES: usize = 1024;
+
 /// The number of anchors YOLOv8's three heads (strides 8, 16, 32) produce for an input size.
 pub fn yolov8_anchors(width_px: u32, height_px: u32) -> usize {
     [8u32, 16, 32]
@@ -192,6 +196,14 @@ pub fn validate_signature(
         };
         return Err(format!(
             "output '{output_name}' has shape {oshape:?}, expected [1, 4 + classes, {want_anchors}] for a {w}x{h} input{hint}"
+        ));
+    }
+    // A corrupted or hostile file may declare any channel count; the decoder's buffers are
+    // sized from it.
+    if channels - 4 > MAX_CLASSES as i64 {
+        return Err(format!(
+            "output '{output_name}' has shape {oshape:?}: {} classes, at most {MAX_CLASSES}",
+            channels - 4
         ));
     }
     Ok((
@@ -627,6 +639,10 @@ mod tests {
         assert!(bad(&[1, 3, 384, 640], &[1, 300, 6]).contains("end-to-end"));
         assert!(bad(&[1, 3, 384, 640], &[1, 4, 5040]).contains("expected [1, 4 + classes"));
         assert!(bad(&[1, 3, 640, 640], &[1, 5, 5040]).contains("8400"));
+        // Found by the property tests: a channel count whose output size overflows.
+        assert!(bad(&[1, 3, 384, 640], &[1, i64::MAX / 2, 5040]).contains("at most 1024"));
+        assert!(bad(&[1, 3, 384, 640], &[1, 4 + 1025, 5040]).contains("1025 classes"));
+        assert!(validate_signature(&io(&[1, 3, 384, 640]), &io(&[1, 4 + 1024, 5040])).is_ok());
         let two = vec![
             ("a".to_string(), t(&[1, 38, 5040])),
             ("b".to_string(), t(&[1, 32, 96, 160])),
