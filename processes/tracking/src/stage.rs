@@ -117,7 +117,7 @@ pub struct StageCounters {
     /// Tracks left out of a list because it was full.
     pub tracks_truncated: u64,
     /// Tracks left out because they would not validate (a box far outside the image, say):
-    /// the receiver would reject the whole list for one of them.
+    /// every receiver would drop them.
     pub tracks_invalid: u64,
 }
 

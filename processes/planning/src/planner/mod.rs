@@ -359,10 +359,14 @@ impl Planner {
         }
         // A bad entry costs itself only: the other fruit of the list are still picked (a list
         // refused whole for one entry that stays bad would stall the harvest).
+        let mut valid = Vec::with_capacity(list.as_slice().len());
         for t in list.as_slice() {
-            if let Err(reason) = t.validate() {
-                self.counters.tracks_rejected += 1;
-                self.rejected_tracks.push(reason);
+            match t.validate() {
+                Ok(()) => valid.push(t),
+                Err(reason) => {
+                    self.counters.tracks_rejected += 1;
+                    self.rejected_tracks.push(reason);
+                }
             }
         }
         match self.state {
@@ -391,7 +395,7 @@ impl Planner {
             mut new_freezes,
             unreachable,
             confirming,
-        } = self.sort_tracks(list, &base_T_camera);
+        } = self.sort_tracks(&valid, &base_T_camera);
 
         // The first candidates in picking order whose pick the arm can make; the ones it cannot
         // are frozen as unreachable (logged once, never requested).

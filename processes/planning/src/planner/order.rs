@@ -4,7 +4,7 @@ use super::Planner;
 use crate::freeze::{FreezeMatch, FreezeReason, FrozenTarget};
 use crate::pose;
 use nalgebra::Isometry3;
-use pepper_shared_types::{TrackList, TrackState, TRACK_FLAG_HAS_SMOOTHED_POINT};
+use pepper_shared_types::{Track, TrackState, TRACK_FLAG_HAS_SMOOTHED_POINT};
 use std::cmp::Ordering;
 
 /// In which order candidates are picked.
@@ -72,18 +72,14 @@ pub(super) struct Tracks {
 }
 
 impl Planner {
-    /// Applies the freeze and candidate rules to a list seen from `base_T_camera`; freezes what
-    /// they freeze.
-    pub(super) fn sort_tracks(&mut self, list: &TrackList, base_T_camera: &Isometry3<f64>) -> Tracks {
+    /// Applies the freeze and candidate rules to the valid tracks of a list seen from
+    /// `base_T_camera`; freezes what they freeze.
+    pub(super) fn sort_tracks(&mut self, tracks: &[&Track], base_T_camera: &Isometry3<f64>) -> Tracks {
         let mut new_freezes = Vec::new();
         let mut candidates = Vec::new();
         let mut unreachable = 0u32;
         let mut confirming = 0u32;
-        for t in list.as_slice() {
-            // Rejected entries were counted by `on_track_list`.
-            if t.validate().is_err() {
-                continue;
-            }
+        for t in tracks {
             if t.flags & TRACK_FLAG_HAS_SMOOTHED_POINT == 0 || t.state != TrackState::Tracked as u32 {
                 continue;
             }
