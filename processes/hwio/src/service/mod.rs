@@ -145,8 +145,10 @@ impl Status {
     }
 
     fn motion_ended_now(&self) {
-        self.moving.store(false, Ordering::SeqCst);
+        // The end first: a reader that sees `moving` cleared then finds this end, not the last
+        // motion's.
         *self.motion_ended.lock().unwrap_or_else(|p| p.into_inner()) = Some(Instant::now());
+        self.moving.store(false, Ordering::SeqCst);
     }
 
     /// Whether a pose received at `received` may be from a moving arm: the worker is moving
